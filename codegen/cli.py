@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -84,13 +85,24 @@ def cmd_native(args: argparse.Namespace) -> int:
     prof = _profile(args)
     methods = METHODS if args.method == "all" else (args.method or prof.filter.method,)
     for method in methods:
-        native = build_native(prof, method)
         log = simulate(args.scenario, prof, seed=args.seed)
         d_left, d_right = log.increments()
-        got = native.run_arrays(log.gyro_z, d_left, d_right, log.temp)
-        want = FixedFilter(prof, method).run_arrays(log.gyro_z, d_left, d_right, log.temp)
-        bad = [name for name in FIELDS if not np.array_equal(getattr(got, name),
-                                                              getattr(want, name))]
+        native: Any
+        if method == "gyro-odometry":
+            from yawkit.host.spec.gyro_odometry_fixed import ODO_FIELDS, GyroOdometryFixedFilter
+
+            from .native import build_odo
+            native = build_odo(prof, has_temp=log.temp is not None)
+            got = native.run_arrays(log.gyro_z, d_left, d_right, log.temp)
+            want = GyroOdometryFixedFilter(prof, has_temp=log.temp is not None).run_arrays(
+                log.gyro_z, d_left, d_right, log.temp)
+            bad = [name for name in ODO_FIELDS if not np.array_equal(got[name], want[name])]
+        else:
+            native = build_native(prof, method)
+            got = native.run_arrays(log.gyro_z, d_left, d_right, log.temp)
+            want = FixedFilter(prof, method).run_arrays(log.gyro_z, d_left, d_right, log.temp)
+            bad = [name for name in FIELDS if not np.array_equal(getattr(got, name),
+                                                                  getattr(want, name))]
         print(f"{method}: {Path(str(native.module.__file__)).name}, "
               f"state {native.state_size} B; "
               f"{args.scenario} seed {args.seed}: " +

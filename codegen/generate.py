@@ -32,6 +32,11 @@ def write_filter_sources(profile: Profile, out_dir: str | Path, method: str | No
              "both": FIXED_SOURCES + FLOAT_SOURCES}.get(variant)
     if names is None:
         raise ValueError(f"variant {variant!r}: one of fixed, float, both")
+    if (method or profile.filter.method) == ODO_METHOD:
+        if variant != "fixed":
+            raise ValueError(f"variant {variant!r}: {ODO_METHOD} has no float C build (its "
+                             "float reference is host/spec/gyro_odometry.py); use fixed")
+        return write_odo_firmware_sources(profile, out_dir)
     context = filter_context(profile, method)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -45,16 +50,19 @@ def write_filter_sources(profile: Profile, out_dir: str | Path, method: str | No
     return written
 
 
+ODO_METHOD = "gyro-odometry"      # its core is odo_filter.c, behind the yf_* names
 XFLOAT_SOURCES = ("xfloat.h", "xfloat.c")
 ODO_SOURCES = ("odo_filter.h", "odo_filter.c")
 
 
-def _write(out: Path, names: tuple[str, ...], context: dict) -> list[Path]:
+def _write(out: Path, names: tuple[str, ...], context: dict,
+           template: str | None = None) -> list[Path]:
+    """Render each name (or the one `template` for them) into out; unchanged files stay."""
     out.mkdir(parents=True, exist_ok=True)
     written = []
     for name in names:
         path = out / name
-        text = render(name, context)
+        text = render(template or name, context)
         if not path.exists() or path.read_text() != text:
             path.write_text(text)
         written.append(path)
@@ -75,3 +83,14 @@ def write_odo_sources(profile: Profile, out_dir: str | Path, has_temp: bool = Tr
 
     return (_write(Path(out_dir), ODO_SOURCES, odo_context(profile, has_temp))
             + write_xfloat_sources(out_dir))
+
+
+def write_odo_firmware_sources(profile: Profile, out_dir: str | Path) -> list[Path]:
+    """gyro-odometry's core for a firmware or library: yaw_filter.h/.c (the yf_* names
+    over the of_* core), odo_filter.h/.c and xfloat.h/.c. The kit always reads TEMP_OUT, so the
+    regressor is the profile's (temperature unless [filter] odo_regressor says time)."""
+    out = Path(out_dir)
+    context = {"source": profile.source}
+    written = [*_write(out, ("yaw_filter.h",), context, template="yaw_filter_odo.h"),
+               *_write(out, ("yaw_filter.c",), context, template="yaw_filter_odo.c")]
+    return written + write_odo_sources(profile, out)

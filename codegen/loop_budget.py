@@ -51,7 +51,11 @@ from .firmware import FirmwareConfigError
 # glitches; 3000 steps): raw 576, hdr 620, ehdr 814, augmented 1312 at the default
 # profile; zaru 6209 at its tuned profile (the step that fuses a block; its table in
 # docs/fixed_point.md, "ZARU", "On the AVR").
-FILTER_WORST_CYCLES = {"raw": 576, "hdr": 620, "ehdr": 814, "augmented": 1312, "zaru": 6209}
+# gyro-odometry: its worst stage of a block's end, measured by `python benchmarks/odo_avr.py`
+# on its bench (docs/fixed_point.md, "gyro-odometry", "On the AVR"); a span steps it as
+# often as the other methods, so a gap's tick is bounded by span x this worst.
+FILTER_WORST_CYCLES = {"raw": 576, "hdr": 620, "ehdr": 814, "augmented": 1312, "zaru": 6209,
+                       "gyro-odometry": 121_694}
 # The rest of a tick: the worst busy time measured by `python benchmarks/firmware.py`
 # (default profile, the virtual kit on 60 s of `cleaning` seed 1, plain and with a ping,
 # a reset-yaw and a recalibrate: the ping tick, which builds the 94-byte reply; PB0 high

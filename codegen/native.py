@@ -346,7 +346,9 @@ def build_driver(profile: Profile, method: str | None = None,
     scratch = root / "src" / f"drv-{variant}-{method}-{os.getpid()}"
     src_dir, digest = _generated(profile, method, scratch, variant)
     driver = driver or (DRIVER_C if variant == "fixed" else FLOAT_DRIVER_C)
-    core = "yaw_filter.c" if variant == "fixed" else "yaw_filter_float.c"
+    # the fixed core's C files (gyro-odometry's: yaw_filter.c over odo_filter.c, xfloat.c)
+    cores = (sorted(p.name for p in src_dir.glob("*.c")) if variant == "fixed"
+             else ["yaw_filter_float.c"])
     flags = (list(flags) if flags is not None else CFLAGS + STRICT_FLAGS) + (
         ["-g", "-fsanitize=undefined,address", "-fno-sanitize-recover=all"] if sanitize else [])
     exe = root / (f"driver_{variant}_{method}_"
@@ -356,7 +358,7 @@ def build_driver(profile: Profile, method: str | None = None,
         if cc is None:
             raise NativeBuildError("no C compiler: install gcc (apt-get install gcc)")
         tmp = exe.with_suffix(f".tmp{os.getpid()}")
-        cmd = [cc, *flags, "-I", str(src_dir), str(src_dir / core), str(driver),
+        cmd = [cc, *flags, "-I", str(src_dir), *(str(src_dir / c) for c in cores), str(driver),
                "-o", str(tmp)] + (["-lm"] if variant == "float" else [])
         result = subprocess.run(cmd, capture_output=True, text=True)
         if result.returncode:
@@ -398,6 +400,20 @@ def run_driver(exe: Path, gyro_lsb: np.ndarray, d_left: np.ndarray,
                        ("atten_q15", "<u2"), ("manoeuvre", "u1"), ("flags", "u1")])
     rows = np.frombuffer(stdout, dtype=record)
     return FixedTrace(params, *(rows[name].astype(np.int64) for name in FIELDS))
+
+
+def run_odo_driver(exe: Path, gyro_lsb: np.ndarray, d_left: np.ndarray,
+                   d_right: np.ndarray, temp_lsb: np.ndarray | None = None
+                   ) -> dict[str, np.ndarray]:
+    """Feed samples to a gyro-odometry driver; every of_output_t field per sample (its
+    layout on a little-endian PC: 4 x 32 bits, 2 bytes, 2 of padding)."""
+    stdout = _drive(exe, gyro_lsb, d_left, d_right, temp_lsb)
+    record = np.dtype([("yaw_bam", "<u4"), ("bias_q", "<i4"), ("rate_q", "<i4"),
+                       ("yaw_sd_q16", "<u4"), ("manoeuvre", "u1"), ("flags", "u1"),
+                       ("pad", "<u2")])
+    rows = np.frombuffer(stdout, dtype=record)
+    return {name: rows[name].astype(np.int64) for name in record.names or ()
+            if name != "pad"}
 
 
 # ------------------------------------------------------------------ host execution

@@ -16,7 +16,7 @@ from synth import still_then
 
 from yawkit.codegen import cli
 from yawkit.codegen.generate import write_filter_sources
-from yawkit.codegen.native import build_driver, run_driver
+from yawkit.codegen.native import build_driver, run_driver, run_odo_driver
 from yawkit.codegen.portable import (
     BUILD_FILES,
     CORTEX_M4_FLAGS,
@@ -26,6 +26,7 @@ from yawkit.codegen.portable import (
     write_build_files,
 )
 from yawkit.host.spec.fixed import FIELDS, FixedFilter
+from yawkit.host.spec.gyro_odometry_fixed import ODO_FIELDS, GyroOdometryFixedFilter
 from yawkit.host.spec.profile import SPEC_METHODS
 
 ARM_GCC = shutil.which("arm-none-eabi-gcc")
@@ -47,9 +48,9 @@ def cores(profile, tmp_path_factory):
     return folders
 
 
-def _compile(cc: str, flags: tuple[str, ...] | list[str], folder: Path, out: Path
-             ) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([cc, *flags, "-c", str(folder / "yaw_filter.c"), "-o", str(out)],
+def _compile(cc: str, flags: tuple[str, ...] | list[str], folder: Path, out: Path,
+             source: str = "yaw_filter.c") -> subprocess.CompletedProcess[str]:
+    return subprocess.run([cc, *flags, "-c", str(folder / source), "-o", str(out)],
                           capture_output=True, text=True)
 
 
@@ -61,9 +62,10 @@ def test_off_the_avr_the_core_includes_only_stdint(cores, method, tmp_path):
                           str(cores[method] / "yaw_filter.c")], capture_output=True, text=True)
     assert run.returncode == 0, run.stderr
     deps = run.stdout.replace("\\\n", " ").split()[1:]        # after "yaw_filter.o:"
-    own = {str(cores[method] / "yaw_filter.c"), str(cores[method] / "yaw_filter.h")}
+    # the core's own files (gyro-odometry's yaw_filter.h includes odo_filter.h, xfloat.h)
+    own = {str(p) for p in cores[method].glob("*.[ch]")}
     others = [Path(d) for d in deps if d not in own]
-    assert set(deps) >= own
+    assert set(deps) >= {str(cores[method] / "yaw_filter.c"), str(cores[method] / "yaw_filter.h")}
     assert others and all(p.name.startswith("stdint") for p in others), others
 
 
@@ -85,19 +87,25 @@ def test_on_the_avr_the_core_takes_its_flash_tables(cores):
                                      *WARNING_FLAGS)], ids=["cortex-m4", "cortex-m0plus"])
 def test_the_core_compiles_for_cortex_m_without_a_warning(cores, method, target, tmp_path):
     assert ARM_GCC is not None
-    obj = tmp_path / "yaw_filter.o"
-    run = _compile(ARM_GCC, target, cores[method], obj)
-    assert run.returncode == 0 and not run.stderr.strip(), run.stderr
-    symbols = subprocess.run(["arm-none-eabi-nm", str(obj)], capture_output=True, text=True)
-    defined = {line.split()[-1] for line in symbols.stdout.splitlines()
-               if line.split()[-2:-1] == ["T"]}
+    defined: set[str] = set()
+    wanted: set[str] = set()
+    # every C file of the core (gyro-odometry's: yaw_filter.c, odo_filter.c, xfloat.c)
+    for source in sorted(cores[method].glob("*.c")):
+        obj = tmp_path / (source.stem + ".o")
+        run = _compile(ARM_GCC, target, cores[method], obj, source.name)
+        assert run.returncode == 0 and not run.stderr.strip(), run.stderr
+        symbols = subprocess.run(["arm-none-eabi-nm", str(obj)], capture_output=True,
+                                 text=True)
+        lines = [line.split() for line in symbols.stdout.splitlines()]
+        defined |= {f[-1] for f in lines if f[-2:-1] == ["T"]}
+        wanted |= {f[-1] for f in lines if f[0] == "U"}
     assert {"yf_init", "yf_step", "yf_reset_yaw", "yf_recalibrate"} <= defined
-    undefined = [line.split()[-1] for line in symbols.stdout.splitlines()
-                 if line.split()[0] == "U"]
-    # only what gcc asks of any target, even freestanding: the run-time helpers and the
+    undefined = sorted(wanted - defined)
+    # only what gcc asks of any target, even freestanding: the run-time helpers (libgcc's
+    # __aeabi_* and, on Thumb-1, its switch-table helpers __gnu_thumb1_case_*) and the
     # compiler's own memset/memcpy for struct copies and zeroing
-    assert all(name.startswith("__aeabi_") or name in ("memset", "memcpy", "memmove")
-               for name in undefined), undefined
+    assert all(name.startswith(("__aeabi_", "__gnu_thumb1_case_"))
+               or name in ("memset", "memcpy", "memmove") for name in undefined), undefined
 
 
 @pytest.mark.parametrize("method", SPEC_METHODS)
@@ -115,6 +123,14 @@ def test_the_core_on_the_pc_is_the_model_bit_for_bit(profile, method):
     temp = np.linspace(-4500, -2500, n).astype(np.int64)
     exe = build_driver(profile, method, sanitize=False, driver=PORTABLE_MAIN_C,
                        flags=[*WARNING_FLAGS, "-pedantic", "-O2"])
+    if method == "gyro-odometry":
+        odo_want = GyroOdometryFixedFilter(profile).run_arrays(gyro, dl, dr, temp)
+        odo_got = run_odo_driver(exe, gyro, dl, dr, temp)
+        for name in ODO_FIELDS:
+            assert np.array_equal(odo_got[name], odo_want[name]), (method, name)
+        assert len(set(odo_want["manoeuvre"])) == 3       # every manoeuvre was taken
+        assert len(set(odo_want["yaw_sd_q16"])) > 100     # the sigma is an output
+        return
     want = FixedFilter(profile, method).run_arrays(gyro, dl, dr, temp)
     got = run_driver(exe, gyro, dl, dr, want.params, temp)
     for name in FIELDS:

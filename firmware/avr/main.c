@@ -51,7 +51,7 @@ typedef struct {
 
 #define KEEP_MAGIC  0xC35Au
 #define KEEP_BYTES  (sizeof(yf_state_t) + sizeof(yf_output_t) + 4u * sizeof(int16_t))
-typedef char keep_fits_a_byte_count[KEEP_BYTES < 256u ? 1 : -1];
+typedef char keep_fits_a_count[KEEP_BYTES < 65536u ? 1 : -1];
 
 typedef struct {
     mpu_t          mpu;
@@ -110,7 +110,7 @@ static uint32_t keep_sum(void)
     const uint8_t *p = (const uint8_t *)&keep;
     uint16_t a = (uint16_t)KEEP_BYTES;
     uint16_t b = KEEP_MAGIC;
-    for (uint8_t i = 0u; i < (uint8_t)KEEP_BYTES; i++) {
+    for (uint16_t i = 0u; i < (uint16_t)KEEP_BYTES; i++) {
         a = (uint16_t)(a + p[i]);
         b = (uint16_t)(b + a);
     }

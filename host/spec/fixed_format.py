@@ -280,12 +280,19 @@ def _fail(profile: Profile, section: str, key: str, value: object, lo: float, hi
                            f"[{lo:.6g}, {hi:.6g}] {unit}")
 
 
+OWN_CORE_METHODS = ("zaru", "gyro-odometry")   # methods with a core of their own
+
+
 def fixed_params(profile: Profile, method: str | None = None,
                  has_temp: bool = True) -> FixedParams:
     """All fixed-point constants for a profile; FixedFormatError if one does not fit.
     has_temp: for zaru, whether the input carries the temperature (zaru_format)."""
     method = method or profile.filter.method
     zaru = zaru_format(profile, has_temp) if method == "zaru" else None
+    # ZARU and gyro-odometry have no I-controller and no temperature slope of their own
+    own_core = method in OWN_CORE_METHODS
+    if method == "gyro-odometry":
+        odo_format(profile, has_temp)           # its constants must fit too
     f = profile.filter
     sens = profile.sensitivity_lsb_per_dps
     frac_bits = RATE_FRAC_BITS
@@ -306,7 +313,7 @@ def fixed_params(profile: Profile, method: str | None = None,
               + f" the yaw step constant is {yaw_k}, outside [{YAW_K_MIN}, {YAW_K_MAX}]")
 
     i_c_q = int(round(f.i_c_dps * q_per_dps))
-    if zaru is None and not I_C_Q_MIN <= i_c_q <= I_C_Q_MAX:
+    if not own_core and not I_C_Q_MIN <= i_c_q <= I_C_Q_MAX:
         _fail(profile, "filter", "i_c_dps", f.i_c_dps, I_C_Q_MIN / q_per_dps,
               I_C_Q_MAX / q_per_dps, "deg/s per sample", f"{i_c_q} Q units")
 
@@ -328,7 +335,7 @@ def fixed_params(profile: Profile, method: str | None = None,
 
     slope_max_q6 = int(round(f.temp_slope_max_dps_per_c / TEMP_LSB_PER_C * q_per_dps
                              * (1 << TEMP_SLOPE_FRAC_BITS)))
-    if zaru is None and slope_max_q6 > TEMP_SLOPE_Q6_MAX:
+    if not own_core and slope_max_q6 > TEMP_SLOPE_Q6_MAX:
         _fail(profile, "filter", "temp_slope_max_dps_per_c", f.temp_slope_max_dps_per_c, 0,
               TEMP_SLOPE_Q6_MAX / (1 << TEMP_SLOPE_FRAC_BITS) / q_per_dps * TEMP_LSB_PER_C,
               "deg/s per degC", f"{slope_max_q6} exceeds the int16 slope's 2^14")

@@ -21,7 +21,8 @@ from yawkit.host.spec.fixed_format import fixed_params
 from yawkit.host.spec.mpu6050 import DLPF_CFG_BY_HZ, SENSITIVITY_LSB_PER_DPS
 
 METHODS = ("raw", "hdr", "ehdr", "augmented")        # the paper's methods (fixed.FixedFilter proper)
-SPEC_METHODS = METHODS + ("zaru",)   # zaru (ours, the default) has its own fixed core (zaru_fixed)
+# Ours, each with a fixed core of its own: zaru (zaru_fixed), gyro-odometry (gyro_odometry_fixed)
+SPEC_METHODS = METHODS + ("zaru", "gyro-odometry")
 # Encoder channel A must sit on an external-interrupt pin: INT0 = PD2, INT1 = PD3 (ATmega328P).
 INT_PINS = ("PD2", "PD3")
 PORT_PINS = tuple(f"P{port}{bit}" for port in "BCD" for bit in range(8))
