@@ -8,7 +8,8 @@ tick), which the methods that need no encoders run on. Every cell must be a fini
 is a LogError naming the file and line (docs/formats.md, "Log CSV").
 
 Reading works on whole arrays: the file is taken a block of lines at a time (about 4 MB,
-so memory does not grow with anything but the columns read). A block that holds only the
+so memory does not grow with anything but the columns read), each block's values written
+straight into the columns' arrays (sized from the file's size, grown if need be). A block that holds only the
 bytes numbers are made of goes through numpy's CSV parser (np.loadtxt: on those bytes it
 takes exactly the decimal numbers, tests/test_logio.py); any other block (blank lines,
 quotes, a wrong cell) is cut into cells with numpy and parsed column by column. Then the
@@ -20,7 +21,9 @@ from __future__ import annotations
 import csv
 import io
 import math
+import os
 import re
+import stat
 import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -170,41 +173,84 @@ def _bad_rows(column: str, values: np.ndarray) -> np.ndarray:
     return ~np.isfinite(values)
 
 
-@dataclass
-class _Column:
-    """One column's values, gathered block by block."""
-    name: str
-    parts: list[np.ndarray] = field(default_factory=list)
-    whole: bool = True          # every value so far is a whole number within +-2^53
+class _Filling:
+    """An array filled block by block in place: room for `capacity` values made at once
+    (pages not yet written take no memory), more room made when a block overflows it
+    (realloc: on Linux the pages are remapped, not copied), cut to its length at the end.
+    So a day's column is held once while it is read, not as blocks' parts and then a
+    whole beside them (whose freed parts stayed resident as heap holes: 0.2 GB a day)."""
+
+    def __init__(self, dtype: np.dtype, capacity: int) -> None:
+        self.data = np.empty(max(1, capacity), dtype=dtype)
+        self.size = 0
 
     def add(self, values: np.ndarray) -> None:
-        self.parts.append(values)
-        if self.whole and self.name not in KNOWN and self.name not in CHECKED_EXTRA:
+        end = self.size + len(values)
+        if end > len(self.data):
+            # nothing else refers to the buffer (views of it live only within add)
+            self.data.resize(max(end, len(self.data) + len(self.data) // 2), refcheck=False)
+        self.data[self.size:end] = values      # float -> int64: whole numbers, checked
+        self.size = end
+
+    def take(self) -> np.ndarray:
+        """The values (the buffer cut to length), this filling left empty."""
+        data, self.data = self.data, np.empty(0, dtype=self.data.dtype)
+        if len(data) != self.size:
+            data.resize(self.size, refcheck=False)
+        return data
+
+
+class _Column:
+    """One column's values, gathered block by block into one array."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        # integer columns are int64 from the start; an other column is float64 until its
+        # end shows every value whole (then it becomes int64 in place)
+        self.integer = name in INTEGER_COLUMNS
+        self.maybe_whole = name not in KNOWN and name not in CHECKED_EXTRA
+        self.whole = True          # every value so far is a whole number within +-2^53
+        self.filling: _Filling | None = None
+
+    def add(self, values: np.ndarray, capacity: int) -> None:
+        if self.filling is None:
+            self.filling = _Filling(np.dtype(np.int64 if self.integer else np.float64),
+                                    capacity)
+        self.filling.add(values)
+        if self.whole and self.maybe_whole:
             self.whole = bool(np.all((np.abs(values) <= INTEGER_LIMIT)
                                      & (values == np.trunc(values))))
 
     def values(self) -> np.ndarray:
-        """The whole column (int64 for integer columns), the blocks' parts let go as they
-        are copied in: a day's column is held once, not as parts, a float64 whole and an
-        int64 copy at once."""
-        integer = self.name in INTEGER_COLUMNS or (self.name not in KNOWN
-                                                   and self.name not in CHECKED_EXTRA
-                                                   and self.whole)
-        parts, self.parts = self.parts, []
-        return _joined(parts, np.dtype(np.int64) if integer else np.dtype(np.float64))
+        """The whole column (int64 for integer columns and other columns of whole
+        numbers)."""
+        if self.filling is None:
+            return np.empty(0, dtype=np.int64 if self.integer else np.float64)
+        data = self.filling.take()
+        if self.maybe_whole and self.whole:
+            return _to_int64_in_place(data)
+        return data
 
 
-def _joined(parts: list[np.ndarray], dtype: np.dtype) -> np.ndarray:
-    """np.concatenate(parts).astype(dtype), emptying parts as it goes."""
-    out = np.empty(sum(len(p) for p in parts), dtype=dtype)
-    pos = 0
-    parts.reverse()
-    while parts:
-        part = parts.pop()
-        out[pos:pos + len(part)] = part.astype(dtype, copy=False)
-        pos += len(part)
-        del part
+CAST_CHUNK = 1 << 16          # values cast in place at a time (_to_int64_in_place)
+
+
+def _to_int64_in_place(values: np.ndarray) -> np.ndarray:
+    """values.astype(np.int64) (whole numbers within +-2^53: exact) in values' own
+    memory, a chunk at a time (numpy copies an overlapping chunk before casting it)."""
+    out = values.view(np.int64)
+    for start in range(0, len(values), CAST_CHUNK):
+        out[start:start + CAST_CHUNK] = values[start:start + CAST_CHUNK]
     return out
+
+
+def _file_size(handle: BinaryIO) -> int:
+    """The size of a regular file [bytes]; 0 for anything else (a pipe) or not known."""
+    try:
+        info = os.fstat(handle.fileno())
+    except (OSError, AttributeError, ValueError, io.UnsupportedOperation):
+        return 0
+    return info.st_size if stat.S_ISREG(info.st_mode) else 0
 
 
 def _parse_cells(column: str, cells: np.ndarray, long_rows: np.ndarray,
@@ -242,7 +288,9 @@ class _Reader:
         self.source = source
         self.header: list[str] = []
         self.columns: list[_Column] = []
-        self.lines: list[np.ndarray] = []
+        self.lines: _Filling | None = None    # the file line of each row kept
+        self.size = _file_size(handle)       # bytes (0: not known, a pipe)
+        self.bytes_read = 0
 
     def blocks(self) -> Iterator[tuple[int, int, bytes]]:
         """(number of the block's first line, its number of lines, whole lines each ending
@@ -254,6 +302,7 @@ class _Reader:
         first = True
         while True:
             data = self.handle.read(BLOCK_BYTES)
+            self.bytes_read += len(data)
             if first and data:
                 if data.startswith(BOM):
                     data = data[len(BOM):]
@@ -439,9 +488,20 @@ class _Reader:
             _cell(raw_cell(row, j), self.source, line, self.header[j])
             raise LogError(f"{self.source}:{line}: column '{self.header[j]}': "   # pragma: no cover
                            f"{_show(raw_cell(row, j).decode('utf-8', 'replace'))} cannot be read")
+        if self.lines is None:
+            self.lines = _Filling(np.dtype(np.int64), self._capacity(len(line_of)))
+        capacity = len(self.lines.data)
         for col, values in zip(self.columns, parsed):
-            col.add(values)
-        self.lines.append(np.asarray(line_of, dtype=np.int64))
+            col.add(values, capacity)
+        self.lines.add(line_of)
+
+    def _capacity(self, rows: int) -> int:
+        """Room for the rows of the whole file, guessed from the first block's `rows`: by
+        the file's size with a margin (rows further on are longer: more digits of t), or
+        twice the rows when the size is not known (more room is made as needed)."""
+        if self.size and self.bytes_read:
+            return int(rows * (self.size / self.bytes_read) * 1.0625) + 1024
+        return 2 * rows + 1024
 
 
 def _raw_cell_of(block: bytes) -> Callable[[int, int], bytes]:
@@ -498,10 +558,10 @@ def read(path: str | Path, sample_hz: float | None = None, allow_gaps: bool = Fa
     if not reader.header:
         raise LogError(f"{source}:1: empty file, expected a header row "
                        + ",".join(REQUIRED + ENCODER_COLUMNS))
-    if not reader.lines:
+    if reader.lines is None or not reader.lines.size:
         raise LogError(f"{source}: no samples after the header")
     columns = {col.name: col.values() for col in reader.columns}
-    lines = _joined(reader.lines, np.dtype(np.int64))
+    lines = reader.lines.take()
     t = columns["t"]
     missing_samples = _check_time(t, source, sample_hz, allow_gaps, lines)
     has_encoders = "enc_left" in columns

@@ -244,6 +244,36 @@ def test_blocks_give_the_same_log_and_the_same_lines(tmp_path, monkeypatch):
         logio.read(path, sample_hz=50)
 
 
+def test_columns_filled_in_place_grow_when_the_room_guessed_is_short(tmp_path, monkeypatch):
+    # the columns are written into arrays sized from the file's size; a guess too short
+    # (a pipe, a file still growing) makes more room: the same log, the same dtypes
+    from yawkit.host.sim import simulate
+    from yawkit.host.spec import profile
+
+    path = tmp_path / "run.csv"
+    log = simulate.simulate("cleaning", profile.default(), duration_s=20, seed=3)
+    logio.write(path, log, extra_columns={"seq": np.arange(len(log)) - 7,
+                                          "half": np.arange(len(log)) / 2})
+    whole = logio.read(path, sample_hz=50)
+    assert whole.extra["seq"].dtype == np.int64 and whole.extra["half"].dtype == np.float64
+    assert np.array_equal(whole.extra["seq"], np.arange(len(log)) - 7)
+    monkeypatch.setattr(logio, "BLOCK_BYTES", 1500)
+    monkeypatch.setattr(logio._Reader, "_capacity", lambda self, rows: 1)
+    grown = logio.read(path, sample_hz=50)
+    monkeypatch.undo()
+    monkeypatch.setattr(logio, "BLOCK_BYTES", 1500)
+    monkeypatch.setattr(logio, "_file_size", lambda handle: 0)
+    unsized = logio.read(path, sample_hz=50)
+    for other in (grown, unsized):
+        for name in ("t", "gyro_z", "enc_left", "enc_right", "temp", "yaw_true", "lines"):
+            a, b = getattr(whole, name), getattr(other, name)
+            assert a.dtype == b.dtype and np.array_equal(a, b), name
+        assert whole.extra.keys() == other.extra.keys()
+        for k in whole.extra:
+            assert whole.extra[k].dtype == other.extra[k].dtype
+            assert np.array_equal(whole.extra[k], other.extra[k]), k
+
+
 def test_evaluate_refuses_a_log_no_longer_than_the_calibration(tmp_path, capsys):
     # every filter calibrated to the end, its yaw held at 0, and the scores said nothing
     from yawkit.host.cli import main as cli
