@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import statistics
 import sys
 import tempfile
@@ -35,12 +36,17 @@ from pathlib import Path
 
 from yawkit.codegen import build as fb
 from yawkit.codegen import virtual_kit as vk
+from yawkit.codegen.loop_budget import encoder_isr_cycles
 from yawkit.host.kit import frames
 from yawkit.host.sim.simulate import simulate
 from yawkit.host.spec import profile as profile_mod
 
-TARGETS = {"flash_bytes": 8 * 1024, "ram_with_stack_bytes": 512,
-           "busy_cycles_worst": 16_000, "speed_ratio": 20.0}
+# Issue 17's targets (headroom for the user's own work): the image within 16 KB of flash
+# and 1 KB of RAM with its stack, the worst tick within 10 % of the period on silicon with
+# both encoders at the profile's top speed (the measured worst, plus the TWI time simavr
+# does not charge, plus every encoder interrupt of a tick at [encoders] max_wheel_rpm).
+TARGETS = {"flash_bytes": 16 * 1024, "ram_with_stack_bytes": 1024,
+           "tick_share_worst": 0.10, "speed_ratio": 20.0}
 SIMAVR_TWI_BYTE_US = 10.0       # simavr 1.6: ~10 us a TWI byte whatever TWBR says
 BURST_BYTES = 11                # SLA+W, register, SLA+R, 8 data bytes
 BURST_BITS = BURST_BYTES * 9 + 3   # 9 bit times a byte, START, repeated START, STOP
@@ -52,6 +58,16 @@ def twi_correction_cycles(profile) -> int:
     silicon = BURST_BITS / profile.gyro.i2c_hz * f
     simavr = BURST_BYTES * SIMAVR_TWI_BYTE_US * 1e-6 * f
     return max(0, round(silicon - simavr))
+
+
+def top_speed_profile(profile):
+    """The profile with max_ticks_per_sample at the counts a tick holds at [encoders]
+    max_wheel_rpm (the robot's top speed; max_ticks_per_sample when the key is 0)."""
+    e, k = profile.encoders, profile.kit
+    if e.max_wheel_rpm <= 0:
+        return profile
+    counts = math.ceil(e.max_wheel_rpm / 60.0 * e.ticks_per_rev / k.sample_hz)
+    return profile.replace(encoders={"max_ticks_per_sample": min(counts, e.max_ticks_per_sample)})
 
 
 def measure(profile, duration_s: float, seed: int, repeat: int, work: Path) -> dict:
@@ -96,6 +112,8 @@ def measure(profile, duration_s: float, seed: int, repeat: int, work: Path) -> d
         "busy_cycles_mean": plain.busy_cycles_mean,
         "busy_cycles_min": plain.measurements["busy_cycles_min"],
         "twi_correction_cycles": twi_correction_cycles(profile),
+        "encoder_isr_top_cycles": encoder_isr_cycles(top_speed_profile(profile)),
+        "top_counts_per_tick": top_speed_profile(profile).encoders.max_ticks_per_sample,
         "overruns": plain.measurements["overruns"] + cmds.measurements["overruns"],
         "ticks": plain.tick_count,
         "speed_ratio": statistics.median(r.speed_ratio for r in plain_runs),
@@ -108,27 +126,35 @@ def measure(profile, duration_s: float, seed: int, repeat: int, work: Path) -> d
 def report(m: dict) -> tuple[str, bool]:
     p = m["period_cycles"]
     tw = m["twi_correction_cycles"]
+    top = m["busy_cycles_worst"] + tw + m["encoder_isr_top_cycles"]
 
     def pct(c: float) -> str:
         return f"{100 * c / p:.2f} % of {p:,}"
 
     rows = [
         ("flash (.text + .data)", f"{m['flash_bytes']} B (.text {m['text_bytes']} + .data "
-         f"{m['data_bytes']})", m["flash_bytes"] <= TARGETS["flash_bytes"], "<= 8192 B"),
+         f"{m['data_bytes']})", m["flash_bytes"] <= TARGETS["flash_bytes"],
+         f"<= {TARGETS['flash_bytes']} B"),
         ("static RAM (avr-size)", f"{m['static_ram_bytes']} B (.data {m['data_bytes']} + .bss "
          f"{m['bss_bytes']} + .noinit {m['noinit_bytes']})", None, ""),
         ("RAM incl. stack (simavr)", f"{m['ram_with_stack_bytes']} B (static "
          f"{m['harness_static_ram_bytes']} + max stack {m['stack_max_bytes']}; plain run "
          f"stack {m['stack_max_bytes_plain']})",
-         m["ram_with_stack_bytes"] <= TARGETS["ram_with_stack_bytes"], "<= 512 B"),
+         m["ram_with_stack_bytes"] <= TARGETS["ram_with_stack_bytes"],
+         f"<= {TARGETS['ram_with_stack_bytes']} B"),
         ("busy cycles, worst", f"{m['busy_cycles_worst']:,} ({pct(m['busy_cycles_worst'])}; "
          f"the ping tick; plain run {m['busy_cycles_worst_plain']:,})",
-         m["busy_cycles_worst"] <= TARGETS["busy_cycles_worst"], "<= 16,000"),
+         None, ""),
         ("busy cycles, mean", f"{m['busy_cycles_mean']:,.0f} ({pct(m['busy_cycles_mean'])}; "
          f"min {m['busy_cycles_min']:,})", None, ""),
         ("  on silicon (estimate)", f"worst ~{m['busy_cycles_worst'] + tw:,}, mean "
          f"~{m['busy_cycles_mean'] + tw:,.0f} (+{tw:,} cycles of TWI transfer simavr does "
          "not charge)", None, ""),
+        ("  worst, encoders at top", f"~{top:,} ({pct(top)}: + {m['encoder_isr_top_cycles']:,} "
+         f"cycles of encoder interrupts with both wheels at top speed, "
+         f"{m['top_counts_per_tick']} counts a tick)",
+         top <= TARGETS["tick_share_worst"] * p,
+         f"<= {100 * TARGETS['tick_share_worst']:.0f} % of the period"),
         ("speed vs real time", f"{m['speed_ratio']:.0f}x (harness loop; whole run() call "
          f"{m['speed_ratio_call']:.0f}x; runs {m['speed_ratios']})",
          m["speed_ratio_call"] >= TARGETS["speed_ratio"], ">= 20x"),
