@@ -42,6 +42,43 @@ def test_sample_frame_layout_is_the_contract():
     assert data[-2:] == struct.pack("<H", fr.crc16_ccitt_false(data[2:-2]))
 
 
+def test_sample_frame_with_the_sigma_is_the_contract():
+    """A method with the heading's sigma: the 23-byte payload, then yaw_sd_q16 u32 LE
+    (27 bytes); a span frame those 27 and the span (28)."""
+    s = SAMPLE.__class__(**{**SAMPLE.__dict__, "yaw_sd_q16": 0x89ABCDEF})
+    plain = fr.encode_sample(SAMPLE)
+    data = fr.encode_sample(s)
+    assert len(data) == fr.SAMPLE_SD_FRAME_SIZE == 33
+    assert data[2] == 27 and data[3] == fr.TYPE_SAMPLE
+    assert data[4:4 + 23] == plain[4:4 + 23]                     # the sample payload first
+    assert struct.unpack_from("<I", data, 4 + 23)[0] == 0x89ABCDEF
+    assert data[-2:] == struct.pack("<H", fr.crc16_ccitt_false(data[2:-2]))
+    span = fr.encode_sample(s, span=7)
+    assert len(span) == fr.SPAN_SD_FRAME_SIZE == fr.SAMPLE_MAX_FRAME_SIZE == 34
+    assert span[2:4] == bytes((28, fr.TYPE_SPAN)) and span[4:4 + 27] == data[4:4 + 27]
+    assert span[4 + 27] == 7
+    assert fr.decode_frames(plain + data + span) == [
+        SAMPLE, s, fr.SampleFrame(**{**s.__dict__, "span": 7})]
+    assert s.has_sd and not SAMPLE.has_sd and SAMPLE.yaw_sd_deg is None
+    assert fr.SampleFrame(yaw_sd_q16=3 << 15).yaw_sd_deg == 1.5
+    assert fr.SampleFrame.from_payload(data[4:-2]) == s
+    with pytest.raises(ValueError, match="25 bytes"):
+        fr.SampleFrame.from_payload(bytes(25))
+
+
+def test_the_sample_frame_bytes_of_a_method():
+    assert fr.sample_frame_bytes("gyro-odometry") == 33
+    for method in ("raw", "hdr", "ehdr", "augmented", "zaru", None):
+        assert fr.sample_frame_bytes(method) == fr.SAMPLE_FRAME_BYTES == 29
+    assert fr.method_has_sd("gyro-odometry") and not fr.method_has_sd("zaru")
+
+
+def test_a_kept_boot_frame_may_hold_only_a_sigma():
+    boot = fr.KIT_BOOT | fr.KIT_NO_SAMPLE | fr.KIT_SENSOR_MISSING
+    assert not fr.SampleFrame(kit_flags=boot, yaw_sd_q16=0).kept
+    assert fr.SampleFrame(kit_flags=boot, yaw_sd_q16=5).kept
+
+
 def test_round_trip_sample_reply_command():
     stream = (fr.encode_sample(SAMPLE) + fr.encode_reply(fr.CMD_PING, "yawkit-fw 0.1.0")
               + fr.encode_command(fr.CMD_RESET_YAW))
@@ -129,6 +166,18 @@ def test_a_header_no_frame_has_is_garbage():
     assert dec.bad_headers == 4 and dec.frames == 0 and dec.pending == 0
 
 
+def test_only_the_four_sample_lengths_are_frames():
+    """(type, length): (0x01, 23), (0x03, 24), with the sigma (0x01, 27), (0x03, 28); a
+    span's length under type 0x01, a sample's under 0x03, or any other is garbage."""
+    accepted = {(t, n) for t in (fr.TYPE_SAMPLE, fr.TYPE_SPAN) for n in range(256)
+                if fr._header_ok(t, n)}
+    assert accepted == {(1, 23), (3, 24), (1, 27), (3, 28)}
+    for t, n in [(1, 24), (1, 28), (3, 23), (3, 27), (1, 25), (1, 26), (3, 25), (3, 29)]:
+        payload = bytes(n - 1) + b"\x02"        # a span byte of 2 where one would be
+        dec = fr.FrameDecoder()
+        assert dec.feed(fr.encode_frame(t, payload)) == [] and dec.bad_headers == 1
+
+
 @settings(max_examples=300, deadline=None)
 @given(st.binary(max_size=400), st.lists(st.integers(0, 400), max_size=6))
 def test_decoder_never_raises_and_finds_embedded_frames(garbage, cuts):
@@ -152,7 +201,9 @@ sample_frames = st.builds(
     gyro_z=st.integers(-32768, 32767), temp=st.integers(-32768, 32767),
     d_left=st.integers(-32768, 32767), d_right=st.integers(-32768, 32767),
     yaw_bam=st.integers(0, 2**32 - 1), bias_q=st.integers(-2**31, 2**31 - 1),
-    manoeuvre=st.integers(0, 0xFF), filter_flags=st.integers(0, 0xFF))
+    manoeuvre=st.integers(0, 0xFF), filter_flags=st.integers(0, 0xFF),
+    span=st.one_of(st.just(1), st.integers(2, 0xFF)),
+    yaw_sd_q16=st.one_of(st.none(), st.integers(0, 2**32 - 1)))
 reply_frames = st.builds(
     fr.ReplyFrame, command=st.integers(0, 0xFF),
     text=st.text(st.characters(min_codepoint=0, max_codepoint=127),
@@ -291,7 +342,24 @@ int main(void)
             s.temp = (int16_t)t; s.d_left = (int16_t)dl; s.d_right = (int16_t)dr;
             s.yaw_bam = (uint32_t)yaw; s.bias_q = (int32_t)bias;
             s.manoeuvre = (uint8_t)man; s.filter_flags = (uint8_t)ff;
+            s.yaw_sd_q16 = 0xFFFFFFFFu; s.has_sd = 0u;  /* no sigma: not sent */
             uint8_t n = frame_encode_sample(buf, &s);
+            for (uint8_t i = 0; i < n; i++) printf("%02x", buf[i]);
+            printf("\n");
+        } else if (strcmp(cmd, "span") == 0) {   /* span, has_sd, sigma, then a sample */
+            frame_sample_t s;
+            unsigned seq, kf, man, ff, span, has; int g, t, dl, dr;
+            unsigned long yaw, sd; long bias;
+            if (scanf("%u %u %lu %u %u %d %d %d %d %lu %ld %u %u", &span, &has, &sd, &seq, &kf,
+                      &g, &t, &dl, &dr, &yaw, &bias, &man, &ff) != 13) return 2;
+            memset(buf, 0xEE, sizeof buf);
+            s.seq = (uint32_t)seq; s.kit_flags = (uint8_t)kf; s.gyro_z = (int16_t)g;
+            s.temp = (int16_t)t; s.d_left = (int16_t)dl; s.d_right = (int16_t)dr;
+            s.yaw_bam = (uint32_t)yaw; s.bias_q = (int32_t)bias;
+            s.manoeuvre = (uint8_t)man; s.filter_flags = (uint8_t)ff;
+            s.yaw_sd_q16 = (uint32_t)sd; s.has_sd = (uint8_t)has;
+            uint8_t n = frame_encode_span(buf, &s, (uint8_t)span);
+            if (n > FRAME_SAMPLE_MAX_SIZE || buf[n] != 0xEE) return 3;   /* wrote past it */
             for (uint8_t i = 0; i < n; i++) printf("%02x", buf[i]);
             printf("\n");
         } else if (strcmp(cmd, "reply") == 0) {
@@ -367,6 +435,29 @@ def test_c_sample_encoder_matches_python(c_frames):
     assert fr.decode_frames(b"".join(got)) == samples
 
 
+def test_c_span_and_sigma_encoding_matches_python(c_frames):
+    """frame_encode_span with and without the sigma (has_sd), span 1 (a sample frame) and
+    more: the bytes of frames.py, no byte past the frame written, 23/24 unchanged."""
+    rng = random.Random(11)
+    samples = [fr.SampleFrame(rng.randrange(2**32), rng.randrange(256),
+                              rng.randrange(-32768, 32768), rng.randrange(-32768, 32768),
+                              rng.randrange(-128, 128), rng.randrange(-128, 128),
+                              rng.randrange(2**32), rng.randrange(-2**31, 2**31),
+                              rng.randrange(3), rng.randrange(8),
+                              rng.choice((1, 1, 2, 3, 10, 255)),
+                              rng.choice((None, 0, 0xFFFFFFFF, rng.randrange(2**32))))
+               for _ in range(300)]
+    fields = ("seq", "kit_flags", "gyro_z", "temp", "d_left", "d_right", "yaw_bam", "bias_q",
+              "manoeuvre", "filter_flags")
+    script = "".join(
+        f"span {s.span} {int(s.has_sd)} {s.yaw_sd_q16 or 0} "
+        + " ".join(str(getattr(s, k)) for k in fields) + "\n" for s in samples)
+    got = [bytes.fromhex(x) for x in c_frames(script)]
+    assert got == [fr.encode_sample(s) for s in samples]
+    assert {len(g) for g in got} == {29, 30, 33, 34}
+    assert fr.decode_frames(b"".join(got)) == samples
+
+
 def test_c_reply_encoder_matches_python(c_frames):
     text = "yawkit-fw_0.1.0_profile=785d4c60"
     (line,) = c_frames(f"reply {fr.CMD_PING} {text}\n")
@@ -409,6 +500,10 @@ def test_c_constants_match_python():
     assert d["FRAME_CMD_RECALIBRATE"] == fr.CMD_RECALIBRATE
     assert d["FRAME_CMD_PING"] == fr.CMD_PING
     assert d["FRAME_SAMPLE_LEN"] == fr.SAMPLE_PAYLOAD_SIZE
+    assert d["FRAME_SPAN_LEN"] == fr.SPAN_PAYLOAD_SIZE
+    assert d["FRAME_SAMPLE_SD_LEN"] == fr.SAMPLE_SD_PAYLOAD_SIZE == 27
+    assert d["FRAME_SPAN_SD_LEN"] == fr.SPAN_SD_PAYLOAD_SIZE == 28
+    assert d["FRAME_SD_LEN"] == fr.SD_SIZE
     assert d["FRAME_OVERHEAD"] == fr.OVERHEAD
     for name in ("SENSOR_MISSING", "I2C_ERROR", "LOOP_OVERRUN", "NO_SAMPLE", "BOOT",
                  "CMD_RESET_YAW", "SENSOR_REINIT"):

@@ -36,12 +36,15 @@ static uint8_t frame_tail(uint8_t *buf, uint8_t len)
     return (uint8_t)(n + 4u);
 }
 
-/* A sample frame of payload length len and type type: the sample payload, then (a span
+/* A sample frame of type type: the sample payload, then (has_sd) the sigma, then (a span
  * frame) the span. Returns its size [bytes]. */
-static uint8_t encode_sample(uint8_t *buf, const frame_sample_t *s, uint8_t len, uint8_t type,
-                             uint8_t span)
+static uint8_t encode_sample(uint8_t *buf, const frame_sample_t *s, uint8_t type, uint8_t span)
 {
     uint8_t *p = &buf[4];
+    uint8_t len = type == FRAME_TYPE_SPAN ? FRAME_SPAN_LEN : FRAME_SAMPLE_LEN;
+    if (s->has_sd != 0u) {
+        len = (uint8_t)(len + FRAME_SD_LEN);
+    }
     frame_head(buf, len, type);
     p = put32(p, s->seq);
     *p++ = s->kit_flags;
@@ -53,21 +56,24 @@ static uint8_t encode_sample(uint8_t *buf, const frame_sample_t *s, uint8_t len,
     p = put32(p, (uint32_t)s->bias_q);
     *p++ = s->manoeuvre;
     *p++ = s->filter_flags;
+    if (s->has_sd != 0u) {
+        p = put32(p, s->yaw_sd_q16);
+    }
     *p = span;                  /* beyond a sample frame's payload: the CRC overwrites it */
     return frame_tail(buf, len);
 }
 
 uint8_t frame_encode_sample(uint8_t *buf, const frame_sample_t *s)
 {
-    return encode_sample(buf, s, FRAME_SAMPLE_LEN, FRAME_TYPE_SAMPLE, 1u);
+    return encode_sample(buf, s, FRAME_TYPE_SAMPLE, 1u);
 }
 
 uint8_t frame_encode_span(uint8_t *buf, const frame_sample_t *s, uint8_t span)
 {
     if (span <= 1u) {
-        return encode_sample(buf, s, FRAME_SAMPLE_LEN, FRAME_TYPE_SAMPLE, 1u);
+        return encode_sample(buf, s, FRAME_TYPE_SAMPLE, 1u);
     }
-    return encode_sample(buf, s, FRAME_SPAN_LEN, FRAME_TYPE_SPAN, span);
+    return encode_sample(buf, s, FRAME_TYPE_SPAN, span);
 }
 
 uint8_t frame_encode_reply(uint8_t *buf, uint8_t cap, uint8_t command,

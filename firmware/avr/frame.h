@@ -28,6 +28,14 @@
 #define FRAME_SAMPLE_SIZE       (FRAME_OVERHEAD + FRAME_SAMPLE_LEN)
 #define FRAME_SPAN_LEN          24u     /* span sample payload [bytes] */
 #define FRAME_SPAN_SIZE         (FRAME_OVERHEAD + FRAME_SPAN_LEN)
+#define FRAME_SD_LEN            4u      /* the heading's sigma, yaw_sd_q16 u32, after the
+                                           sample payload (a method with a sigma) */
+#define FRAME_SAMPLE_SD_LEN     27u     /* sample payload with the sigma [bytes] */
+#define FRAME_SAMPLE_SD_SIZE    (FRAME_OVERHEAD + FRAME_SAMPLE_SD_LEN)
+#define FRAME_SPAN_SD_LEN       28u     /* span sample payload with the sigma [bytes] */
+#define FRAME_SPAN_SD_SIZE      (FRAME_OVERHEAD + FRAME_SPAN_SD_LEN)
+#define FRAME_SAMPLE_MAX_SIZE   FRAME_SPAN_SD_SIZE  /* the largest sample frame [bytes]:
+                                           for TX buffers */
 #define FRAME_RX_MAX_LEN        8u      /* longest command payload the parser keeps */
 
 /* Kit flags of the sample frame. */
@@ -52,6 +60,8 @@ typedef struct {
     int32_t  bias_q;        /* [LSB / 2^YF_RATE_FRAC_BITS] */
     uint8_t  manoeuvre;
     uint8_t  filter_flags;
+    uint32_t yaw_sd_q16;    /* the heading's 1-sigma [deg / 2^16] (sent when has_sd) */
+    uint8_t  has_sd;        /* nonzero: append yaw_sd_q16 (payload 27, a span 28) */
 } frame_sample_t;
 
 typedef struct {
@@ -64,11 +74,13 @@ typedef struct {
     uint8_t  payload[FRAME_RX_MAX_LEN];
 } frame_parser_t;
 
-/* Encode a sample frame into buf (FRAME_SAMPLE_SIZE bytes); returns its size [bytes]. */
+/* Encode a sample frame into buf (FRAME_SAMPLE_SIZE bytes, FRAME_SAMPLE_SD_SIZE with
+ * has_sd); returns its size [bytes]. */
 uint8_t frame_encode_sample(uint8_t *buf, const frame_sample_t *sample);
 
 /* Encode the sample of a step over `span` periods into buf: a sample frame when span is
- * 0 or 1, else a span frame (FRAME_SPAN_SIZE bytes); returns its size [bytes]. */
+ * 0 or 1, else a span frame (FRAME_SPAN_SIZE bytes, FRAME_SPAN_SD_SIZE with has_sd);
+ * returns its size [bytes]. A buffer of FRAME_SAMPLE_MAX_SIZE bytes takes any of them. */
 uint8_t frame_encode_span(uint8_t *buf, const frame_sample_t *sample, uint8_t span);
 
 /* Encode a reply (command echoed, then text_len text bytes) into buf of size cap;

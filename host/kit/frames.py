@@ -69,15 +69,42 @@ MAX_OVERRUN_SKIP = 254
 # bias_q i32, manoeuvre u8, filter_flags u8
 _SAMPLE = struct.Struct("<IBhhhhIiBB")
 SAMPLE_PAYLOAD_SIZE = _SAMPLE.size          # 23
+_SD = struct.Struct("<I")                   # yaw_sd_q16, after the sample payload
 SAMPLE_FRAME_SIZE = OVERHEAD + SAMPLE_PAYLOAD_SIZE   # 29 bytes on the wire per tick
 # The step after ticks without a sample covers their periods too: the same payload and
 # the periods it covers (span, 2 .. 255), type 0x03 (docs/formats.md). Only such a step
 # sends it; every other tick a type 0x01 frame, as before.
 SPAN_PAYLOAD_SIZE = SAMPLE_PAYLOAD_SIZE + 1         # 24
 SPAN_FRAME_SIZE = OVERHEAD + SPAN_PAYLOAD_SIZE      # 30
-# The UART bytes the kit sends every tick (one sample frame): for link-load and loop-time
-# budgets.
+# A method with a sigma (SD_METHODS) sends the heading's 1-sigma after the sample payload:
+# yaw_sd_q16 u32 [deg / 2^16]; a span frame has the span after it (docs/formats.md).
+SD_SIZE = 4
+SAMPLE_SD_PAYLOAD_SIZE = SAMPLE_PAYLOAD_SIZE + SD_SIZE      # 27
+SAMPLE_SD_FRAME_SIZE = OVERHEAD + SAMPLE_SD_PAYLOAD_SIZE    # 33
+SPAN_SD_PAYLOAD_SIZE = SAMPLE_SD_PAYLOAD_SIZE + 1           # 28
+SPAN_SD_FRAME_SIZE = OVERHEAD + SPAN_SD_PAYLOAD_SIZE        # 34
+SAMPLE_MAX_FRAME_SIZE = SPAN_SD_FRAME_SIZE                  # the largest sample frame
+# The (type, payload length) pairs of a sample frame: (type, has sigma) by them.
+SAMPLE_LENGTHS = {(TYPE_SAMPLE, SAMPLE_PAYLOAD_SIZE): False,
+                  (TYPE_SPAN, SPAN_PAYLOAD_SIZE): False,
+                  (TYPE_SAMPLE, SAMPLE_SD_PAYLOAD_SIZE): True,
+                  (TYPE_SPAN, SPAN_SD_PAYLOAD_SIZE): True}
+# The methods whose filter gives the heading's sigma, which their frames carry.
+SD_METHODS = ("gyro-odometry",)
+# The UART bytes the kit sends every tick (one sample frame) of a method without a sigma:
+# for link-load and loop-time budgets (sample_frame_bytes(method) for any method).
 SAMPLE_FRAME_BYTES = SAMPLE_FRAME_SIZE
+
+
+def method_has_sd(method: str | None) -> bool:
+    """Whether a filter method's sample frames carry the heading's sigma (yaw_sd_q16)."""
+    return method in SD_METHODS
+
+
+def sample_frame_bytes(method: str | None = None) -> int:
+    """The UART bytes of one ordinary tick's sample frame (type 0x01) of a method: 29, or
+    33 with the sigma; for link-load and loop-time budgets."""
+    return SAMPLE_FRAME_BYTES + (SD_SIZE if method_has_sd(method) else 0)
 
 
 def seq_step(seq: int, last: int) -> int:
@@ -132,6 +159,8 @@ class SampleFrame:
     span: int = 1            # periods the step covers (> 1: a type 0x03 frame, after ticks
     #                          without a sample whose samples it took; the filter stepped
     #                          once a period)
+    yaw_sd_q16: int | None = None   # the heading's 1-sigma [deg / 2^16], u32, of a method
+    #                          with a sigma (SD_METHODS); None: the frame has none
 
     @property
     def type(self) -> int:
@@ -145,6 +174,16 @@ class SampleFrame:
         return 180.0 if deg == -180.0 else deg
 
     @property
+    def has_sd(self) -> bool:
+        """The frame carries the heading's sigma (a payload of 27 bytes, a span's 28)."""
+        return self.yaw_sd_q16 is not None
+
+    @property
+    def yaw_sd_deg(self) -> float | None:
+        """The heading's 1-sigma in degrees, or None (the frame has no sigma)."""
+        return None if self.yaw_sd_q16 is None else self.yaw_sd_q16 / 65536.0
+
+    @property
     def has_sample(self) -> bool:
         """The filter stepped on this tick (replay uses only such frames)."""
         return not self.kit_flags & KIT_NO_SAMPLE
@@ -155,7 +194,8 @@ class SampleFrame:
         brown-out reset): it repeats the kit's last step, inputs and outputs, where a
         fresh start holds zeros (docs/firmware.md, "Resets while driving")."""
         return bool(self.kit_flags & KIT_BOOT) and (
-            self.yaw_bam, self.bias_q, self.manoeuvre, self.filter_flags) != (0, 0, 0, 0)
+            self.yaw_bam, self.bias_q, self.manoeuvre, self.filter_flags,
+            self.yaw_sd_q16 or 0) != (0, 0, 0, 0, 0)
 
     def flag_names(self) -> list[str]:
         return [name for bit, name in KIT_FLAG_NAMES.items() if self.kit_flags & bit]
@@ -164,15 +204,23 @@ class SampleFrame:
         body = _SAMPLE.pack(self.seq, self.kit_flags, self.gyro_z, self.temp, self.d_left,
                             self.d_right, self.yaw_bam, self.bias_q, self.manoeuvre,
                             self.filter_flags)
+        if self.yaw_sd_q16 is not None:
+            body += _SD.pack(self.yaw_sd_q16)
         return body if self.span == 1 else body + bytes((self.span,))
 
     @classmethod
     def from_payload(cls, payload: bytes) -> SampleFrame:
-        """A type 0x01 payload (23 bytes) or a type 0x03 one (24: the span last)."""
-        if len(payload) == SPAN_PAYLOAD_SIZE:
-            fields = _SAMPLE.unpack(payload[:SAMPLE_PAYLOAD_SIZE]) + (payload[-1],)
-            return cls(*fields)
-        return cls(*_SAMPLE.unpack(payload))
+        """A type 0x01 payload (23 bytes, 27 with the sigma) or a type 0x03 one (24 or 28:
+        the span last)."""
+        n = len(payload)
+        if n not in (SAMPLE_PAYLOAD_SIZE, SPAN_PAYLOAD_SIZE, SAMPLE_SD_PAYLOAD_SIZE,
+                     SPAN_SD_PAYLOAD_SIZE):
+            raise ValueError(f"a sample payload of {n} bytes (23, 24, 27 or 28)")
+        fields = _SAMPLE.unpack_from(payload)
+        span = payload[-1] if n in (SPAN_PAYLOAD_SIZE, SPAN_SD_PAYLOAD_SIZE) else 1
+        sd = _SD.unpack_from(payload, SAMPLE_PAYLOAD_SIZE)[0] if n >= SAMPLE_SD_PAYLOAD_SIZE \
+            else None
+        return cls(*fields, span, sd)
 
 
 @dataclass(frozen=True)
@@ -235,10 +283,8 @@ def is_refusal(frame: object) -> bool:
 
 def _header_ok(frame_type: int, length: int) -> bool:
     """Whether a length fits the type: anything else after a sync is garbage."""
-    if frame_type == TYPE_SAMPLE:
-        return length == SAMPLE_PAYLOAD_SIZE
-    if frame_type == TYPE_SPAN:
-        return length == SPAN_PAYLOAD_SIZE
+    if frame_type in (TYPE_SAMPLE, TYPE_SPAN):
+        return (frame_type, length) in SAMPLE_LENGTHS
     if frame_type == TYPE_REPLY:
         return 1 <= length <= MAX_REPLY_PAYLOAD
     return frame_type in COMMANDS and length <= 1
@@ -270,8 +316,9 @@ class Damage:
 class FrameDecoder:
     """Streaming decoder: feed(bytes) -> list of frames; resynchronises on sync + CRC.
 
-    Only the frames of the contract are accepted: a sample (len 23), a span sample (type
-    0x03, len 24), a reply (len 1..96) or a command (len 0, or 1: its flags). A sync followed by any other type/length, or a candidate whose
+    Only the frames of the contract are accepted: a sample (len 23, or 27 with the
+    heading's sigma), a span sample (type 0x03, len 24, or 28 with the sigma), a reply (len
+    1..96) or a command (len 0, or 1: its flags). A sync followed by any other type/length, or a candidate whose
     CRC fails, costs one byte: the search for the next sync starts at the byte after its
     first sync byte, so a sync pattern inside garbage never swallows a real frame; a
     false candidate holds decoding back by at most 102 bytes.
