@@ -1,9 +1,10 @@
 """Replay a kit recording through the fixed-point model and compare it field by field.
 
 Every sample frame carries the raw inputs of its tick's filter step (gyro_z, d_left,
-d_right) next to the outputs the kit computed (yaw_bam, bias_q, manoeuvre, filter_flags),
-so the integer model (host/spec/fixed.py), fed the same inputs in the same order, must give
-the same outputs bit for bit:
+d_right) next to the outputs the kit computed (yaw_bam, bias_q, manoeuvre, filter_flags,
+and for a method with the heading's sigma, gyro-odometry, yaw_sd_q16), so the integer model
+(host/spec/fixed.py; gyro-odometry's host/spec/gyro_odometry_fixed.py, `fixed_model`), fed
+the same inputs in the same order, must give the same outputs bit for bit:
 
     result = replay(frames, profile)            # frames: SampleFrame objects in arrival
     result.identical, result.steps, result.first_mismatch    # order, or SampleFrames
@@ -88,14 +89,32 @@ from yawkit.host.spec.profile import Profile
 COMPARED = (("yaw_bam", "yaw_bam"), ("bias_q", "bias_q"), ("manoeuvre", "manoeuvre"),
             ("filter_flags", "flags"))
 FIELDS = tuple(name for name, _ in COMPARED)
-# Columns a recorder CSV has on top of the log CSV's (host/logio.py).
+# ... and of a method with the heading's sigma (frames.SD_METHODS), the sigma too.
+SD_FIELD = "yaw_sd_q16"
+COMPARED_SD = COMPARED + ((SD_FIELD, SD_FIELD),)
+FIELDS_SD = FIELDS + (SD_FIELD,)
+# Columns a recorder CSV has on top of the log CSV's (host/logio.py); a recording of a
+# method with a sigma has SD_FIELD too.
 RECORD_COLUMNS = ("seq", "kit_flags", "yaw_bam", "bias_q", "manoeuvre", "filter_flags")
 
 COMMAND_NAMES = {"reset-yaw": fr.CMD_RESET_YAW, "recalibrate": fr.CMD_RECALIBRATE,
                  "ping": fr.CMD_PING}
 _NAME_OF = {code: name for name, code in COMMAND_NAMES.items()}
 
-_ZERO_OUTPUTS = (0, 0, 0, 0)     # a zeroed yf_output_t (.bss), the held outputs at boot
+def compared(method: str | None) -> tuple[tuple[str, str], ...]:
+    """The output fields replay compares for a method: (SampleFrame attribute, the model's
+    step attribute); with the sigma for a method that has one."""
+    return COMPARED_SD if fr.method_has_sd(method) else COMPARED
+
+
+def fixed_model(profile: Profile, method: str | None = None):
+    """The fixed-point model (the specification) of the method (default: the profile's):
+    gyro-odometry's GyroOdometryFixedFilter, any other FixedFilter (which gives zaru's)."""
+    if (method or profile.filter.method) == "gyro-odometry":
+        from yawkit.host.spec.gyro_odometry_fixed import GyroOdometryFixedFilter
+
+        return GyroOdometryFixedFilter(profile)
+    return FixedFilter(profile, method)
 
 
 class ReplayError(ValueError):
@@ -108,7 +127,7 @@ class Mismatch:
     index: int              # position of the frame in the list replayed
     seq: int                # its sequence number
     step: int | None        # number of the model step (0-based over the replay), None: held
-    field: str              # yaw_bam, bias_q, manoeuvre or filter_flags
+    field: str              # yaw_bam, bias_q, manoeuvre, filter_flags or yaw_sd_q16
     expected: int           # the model's value
     got: int                # the kit's value (the frame's)
     hint: str = ""          # a command that would explain it, when one does
@@ -226,6 +245,8 @@ def _fmt(name: str, value: int) -> str:
         return f"0x{value:08x} ({signed * 360.0 / (1 << 32):+.4f} deg)"
     if name == "filter_flags":
         return f"0x{value:02x}"
+    if name == SD_FIELD:
+        return f"{value} ({value / 65536:.4f} deg)"
     return str(value)
 
 
@@ -270,12 +291,15 @@ def _apply(filt: FixedFilter, command: int) -> bool:
     return True
 
 
-def _outputs(step: FixedStep) -> tuple[int, int, int, int]:
-    return tuple(int(getattr(step, attr)) for _, attr in COMPARED)  # type: ignore[return-value]
+def _outputs(step: FixedStep) -> tuple[int, ...]:
+    """A model step's compared outputs (with the sigma where the step has one)."""
+    pairs = COMPARED_SD if hasattr(step, SD_FIELD) else COMPARED
+    return tuple(int(getattr(step, attr)) for _, attr in pairs)
 
 
-def _frame_outputs(frame: fr.SampleFrame) -> tuple[int, int, int, int]:
-    return tuple(int(getattr(frame, name)) for name in FIELDS)  # type: ignore[return-value]
+def _frame_outputs(frame: fr.SampleFrame) -> tuple[int, ...]:
+    """A frame's compared outputs (with the sigma where the frame has one)."""
+    return tuple(int(getattr(frame, name)) for name in (FIELDS_SD if frame.has_sd else FIELDS))
 
 
 def _frame_inputs(frame: fr.SampleFrame) -> tuple[int, int, int, int]:
@@ -372,9 +396,10 @@ class _Feeder:
     commands.  replay() compares what it gives; _model_before() rebuilds its state."""
 
     def __init__(self, profile: Profile, method: str | None, assume_boot: bool):
-        self.filt = FixedFilter(profile, method)
+        self.filt = fixed_model(profile, method)
         self.synced = self.seen_boot = bool(assume_boot)
-        self.held = _ZERO_OUTPUTS
+        self.zeros = (0,) * len(compared(method or profile.filter.method))
+        self.held = self.zeros
         self.last_in: tuple[int, int, int, int] | None = None   # the last step's inputs
         self.last_seq: int | None = None
         self.gap = 0                # seq gap before the current frame
@@ -389,7 +414,7 @@ class _Feeder:
             kind = _boot_kind(f, self.synced and self.seen_boot, self.held, self.last_in)
             if kind in ("fresh", "unknown"):
                 self.filt.reset()
-                self.held = _ZERO_OUTPUTS
+                self.held = self.zeros
                 self.last_in = None
                 self.synced = kind == "fresh"
             boot_step = kind == "step"
@@ -413,7 +438,7 @@ class _Feeder:
         self.spans.no_sample(self.gap + 1, f.d_left, f.d_right)
         return "held"
 
-    def step(self, f: fr.SampleFrame) -> tuple[int, int, int, int]:
+    def step(self, f: fr.SampleFrame) -> tuple[int, ...]:
         steps, _ = self.spans.take(f, self.gap + 1)
         for inputs in steps or [_frame_inputs(f)]:
             self.held = _outputs(self.filt.step(*inputs))
@@ -444,26 +469,48 @@ def _model_before(frames: SampleFrames, is_sample: np.ndarray | None, stop: int,
 # payload's own: 23 bytes a frame, where a SampleFrame object takes about 10 times that).
 COLUMNS = ("seq", "kit_flags", "gyro_z", "temp", "d_left", "d_right", "yaw_bam", "bias_q",
            "manoeuvre", "filter_flags", "span")
+# Optional columns: the heading's sigma (frames that carry it), and, only where some frames
+# carry it and others do not, which do (SD_MASK).
+SD_MASK = "has_sd"
+OPTIONAL_COLUMNS = (SD_FIELD, SD_MASK)
 DTYPES = {"seq": np.uint32, "kit_flags": np.uint8, "gyro_z": np.int16, "temp": np.int16,
           "d_left": np.int16, "d_right": np.int16, "yaw_bam": np.uint32, "bias_q": np.int32,
-          "manoeuvre": np.uint8, "filter_flags": np.uint8, "span": np.uint8}
+          "manoeuvre": np.uint8, "filter_flags": np.uint8, "span": np.uint8,
+          SD_FIELD: np.uint32, SD_MASK: np.bool_}
 BLOCK = 1 << 16          # frames handled at a time (replay, the checks)
 
 
 class SampleFrames(Sequence[fr.SampleFrame]):
     """Sample frames held as one numpy array per field (`columns`, COLUMNS, DTYPES). A
     sequence of SampleFrame: an item is made when it is asked for, so a day of frames
-    (4.3 M) takes 100 MB, not gigabytes of Python objects."""
+    (4.3 M) takes 100 MB, not gigabytes of Python objects.  Frames with the heading's sigma
+    have the column yaw_sd_q16 too (`has_sd`); a mix of frames with and without it (no kit
+    sends that: replay refuses it) also has_sd, True where a frame has it."""
 
     def __init__(self, columns: dict[str, np.ndarray]):
         if "span" not in columns:       # columns of frames before spans: every span 1
             n = len(next(iter(columns.values()))) if columns else 0
             columns = {**columns, "span": np.ones(n, dtype=np.uint8)}
-        self.columns = {name: np.asarray(columns[name], dtype=DTYPES[name]) for name in COLUMNS}
+        names = COLUMNS + tuple(name for name in OPTIONAL_COLUMNS if name in columns)
+        if SD_MASK in columns and SD_FIELD not in columns:
+            raise ValueError(f"column {SD_MASK} without {SD_FIELD}")
+        self.columns = {name: np.asarray(columns[name], dtype=DTYPES[name]) for name in names}
         lengths = {len(a) for a in self.columns.values()}
         if len(lengths) > 1:
             raise ValueError(f"columns of different lengths {sorted(lengths)}")
         self._n = lengths.pop() if lengths else 0
+
+    @property
+    def has_sd(self) -> bool:
+        """Frames carry the heading's sigma (all of them, unless column has_sd says which)."""
+        return SD_FIELD in self.columns
+
+    def _sd(self, values: list[int], lo: int, hi: int) -> list[int | None]:
+        """The sigma of frames lo..hi (None where a frame has none) from their column."""
+        mask = self.columns.get(SD_MASK)
+        if mask is None:
+            return values                               # type: ignore[return-value]
+        return [v if m else None for v, m in zip(values, mask[lo:hi].tolist())]
 
     @classmethod
     def from_frames(cls, frames: Iterable[fr.SampleFrame]) -> SampleFrames:
@@ -482,17 +529,23 @@ class SampleFrames(Sequence[fr.SampleFrame]):
             i += self._n
         if not 0 <= i < self._n:
             raise IndexError(f"sample frame {index} of {self._n}")
-        return fr.SampleFrame(*(int(self.columns[name][i]) for name in COLUMNS))
+        sd = None
+        if self.has_sd:
+            sd = self._sd([int(self.columns[SD_FIELD][i])], i, i + 1)[0]
+        return fr.SampleFrame(*(int(self.columns[name][i]) for name in COLUMNS), sd)
 
     def __iter__(self):
         for lo in range(0, self._n, BLOCK):
-            rows = zip(*(self.columns[name][lo:lo + BLOCK].tolist() for name in COLUMNS))
-            yield from (fr.SampleFrame(*row) for row in rows)
+            hi = min(lo + BLOCK, self._n)
+            cols = [self.columns[name][lo:hi].tolist() for name in COLUMNS]
+            cols.append(self._sd(self.columns[SD_FIELD][lo:hi].tolist(), lo, hi)
+                        if self.has_sd else [None] * (hi - lo))
+            yield from (fr.SampleFrame(*row) for row in zip(*cols))
 
     def __eq__(self, other: object) -> bool:
         if isinstance(other, SampleFrames):
-            return len(self) == len(other) and all(
-                np.array_equal(self.columns[n], other.columns[n]) for n in COLUMNS)
+            return len(self) == len(other) and self.columns.keys() == other.columns.keys() \
+                and all(np.array_equal(a, other.columns[n]) for n, a in self.columns.items())
         if isinstance(other, Sequence):
             return len(self) == len(other) and all(a == b for a, b in zip(self, other))
         return NotImplemented
@@ -511,23 +564,33 @@ class SampleFramesBuilder:
     """SampleFrames made a block at a time (the decoder's frames of each block of bytes),
     so that only one block of frame objects lives at once."""
 
+    _NAMES = COLUMNS + OPTIONAL_COLUMNS
+
     def __init__(self) -> None:
-        self._parts: dict[str, list[np.ndarray]] = {name: [] for name in COLUMNS}
+        self._parts: dict[str, list[np.ndarray]] = {name: [] for name in self._NAMES}
         self.count = 0
+        self.with_sd = 0            # frames with the heading's sigma
 
     def extend(self, frames: Iterable[fr.SampleFrame]) -> None:
         rows = [(f.seq, f.kit_flags, f.gyro_z, f.temp, f.d_left, f.d_right, f.yaw_bam,
-                 f.bias_q, f.manoeuvre, f.filter_flags, f.span) for f in frames]
+                 f.bias_q, f.manoeuvre, f.filter_flags, f.span,
+                 f.yaw_sd_q16 or 0, f.yaw_sd_q16 is not None) for f in frames]
         if not rows:
             return
-        for name, values in zip(COLUMNS, zip(*rows)):
+        for name, values in zip(self._NAMES, zip(*rows)):
             self._parts[name].append(np.array(values, dtype=DTYPES[name]))
+        self.with_sd += int(self._parts[SD_MASK][-1].sum())
         self.count += len(rows)
 
     def build(self) -> SampleFrames:
-        cols = {name: (np.concatenate(parts) if parts else np.zeros(0, DTYPES[name]))
-                for name, parts in self._parts.items()}
-        self._parts = {name: [] for name in COLUMNS}
+        """The frames so far (the sigma's column only where frames carry one, the mask
+        only where some do not)."""
+        names = COLUMNS + ((SD_FIELD,) if self.with_sd else ()) \
+            + ((SD_MASK,) if 0 < self.with_sd < self.count else ())
+        cols = {name: (np.concatenate(self._parts[name]) if self._parts[name]
+                       else np.zeros(0, DTYPES[name])) for name in names}
+        self._parts = {name: [] for name in self._NAMES}
+        self.count = self.with_sd = 0
         return SampleFrames(cols)
 
 
@@ -537,10 +600,41 @@ def _as_columns(frames: Sequence[fr.Frame] | SampleFrames) -> tuple[SampleFrames
     if isinstance(frames, SampleFrames):
         return frames, None
     frames = list(frames)
-    zero = fr.SampleFrame()
     is_sample = np.array([isinstance(f, fr.SampleFrame) for f in frames], dtype=bool)
+    # other frames take the sigma (0) where the sample frames have one: no mix from them
+    sd = 0 if any(isinstance(f, fr.SampleFrame) and f.has_sd for f in frames) else None
+    zero = fr.SampleFrame(yaw_sd_q16=sd)
     cols = SampleFrames.from_frames(f if isinstance(f, fr.SampleFrame) else zero for f in frames)
     return cols, (None if is_sample.all() else is_sample)
+
+
+def check_sd(frames: SampleFrames, is_sample: np.ndarray | None, method: str | None) -> None:
+    """ReplayError naming the first sample frame that has the heading's sigma for a
+    method without one, or has none for a method with one (frames.SD_METHODS)."""
+    want = fr.method_has_sd(method)
+    if not len(frames) or (frames.has_sd == want and SD_MASK not in frames.columns):
+        return
+    wrong = np.ones(len(frames), dtype=bool) if not frames.has_sd else \
+        frames.columns.get(SD_MASK, np.ones(len(frames), dtype=bool)) != want
+    if is_sample is not None:
+        wrong &= is_sample
+    hits = np.flatnonzero(wrong)
+    if not hits.size:
+        return
+    i = int(hits[0])
+    f = frames[i]
+    size = fr.OVERHEAD + len(f.payload())
+    if want:
+        raise ReplayError(
+            f"frame {i} (seq {f.seq}) has no sigma (a {size}-byte frame), but {method} sends "
+            f"the heading's sigma in every sample frame ({fr.sample_frame_bytes(method)} "
+            "bytes): the kit runs the firmware of a method without one; verify with the "
+            "profile it was built from")
+    raise ReplayError(
+        f"frame {i} (seq {f.seq}) carries the heading's sigma (a {size}-byte frame), but "
+        f"{method} has none ({fr.sample_frame_bytes(method)}-byte frames): the kit runs "
+        f"the firmware of a method with a sigma ({', '.join(fr.SD_METHODS)}); verify with "
+        "the profile it was built from")
 
 
 # --------------------------------------------------------------------------- the model
@@ -548,10 +642,12 @@ PURE_PYTHON_ENV = "YAWKIT_PURE_PYTHON"      # as host/compare/peers.py: run the 
 
 
 class _PythonModel:
-    """host/spec/fixed.py's FixedFilter, stepped a frame at a time (the specification)."""
+    """host/spec/fixed.py's FixedFilter (gyro-odometry's GyroOdometryFixedFilter), stepped a
+    frame at a time (the specification)."""
 
     def __init__(self, profile: Profile, method: str | None):
-        self.filt = FixedFilter(profile, method)
+        self.filt = fixed_model(profile, method)
+        self.n = len(compared(method or profile.filter.method))
 
     def reset(self) -> None:
         self.filt.reset()
@@ -566,7 +662,7 @@ class _PythonModel:
             temp: np.ndarray) -> tuple[np.ndarray, ...]:
         out = [_outputs(self.filt.step(*args)) for args in
                zip(gyro.tolist(), d_left.tolist(), d_right.tolist(), temp.tolist())]
-        return tuple(np.array([o[k] for o in out], dtype=np.int64) for k in range(len(FIELDS)))
+        return tuple(np.array([o[k] for o in out], dtype=np.int64) for k in range(self.n))
 
 
 class _NativeModel:
@@ -592,6 +688,16 @@ class _NativeModel:
         return tuple(getattr(trace, attr) for _, attr in COMPARED)
 
 
+class _NativeOdoModel(_NativeModel):
+    """gyro-odometry's generated C core (yawkit.codegen.native.NativeOdoFilter,
+    bit-identical to GyroOdometryFixedFilter: tested), a block of frames at a time."""
+
+    def run(self, gyro: np.ndarray, d_left: np.ndarray, d_right: np.ndarray,
+            temp: np.ndarray) -> tuple[np.ndarray, ...]:
+        outs = self.nf.run_arrays(gyro, d_left, d_right, temp)
+        return tuple(outs[attr].astype(np.int64) for _, attr in COMPARED_SD)
+
+
 _natives: dict[tuple[str, str | None], object] = {}
 
 
@@ -599,6 +705,8 @@ def _model(profile: Profile, method: str | None) -> _PythonModel | _NativeModel:
     """The native build of the model where it can be made, else the Python model."""
     if os.environ.get(PURE_PYTHON_ENV, "") not in ("", "0"):
         return _PythonModel(profile, method)
+    method = method or profile.filter.method
+    odo = method == "gyro-odometry"
     key = (profile.to_toml(), method)
     built = _natives.get(key)
     if built is None:
@@ -609,7 +717,8 @@ def _model(profile: Profile, method: str | None) -> _PythonModel | _NativeModel:
             reason = exc
         else:
             try:
-                built = native.build_native(profile, method)
+                built = native.build_odo(profile) if odo else \
+                    native.build_native(profile, method)
             except native.NativeBuildError as exc:     # no compiler, no writable cache
                 reason = exc
         if reason is not None:
@@ -622,7 +731,7 @@ def _model(profile: Profile, method: str | None) -> _PythonModel | _NativeModel:
     if built is False:
         return _PythonModel(profile, method)
     built.reset()               # type: ignore[attr-defined]
-    return _NativeModel(built)
+    return _NativeOdoModel(built) if odo else _NativeModel(built)
 
 
 # --------------------------------------------------------------------------- replay
@@ -638,19 +747,25 @@ def replay(frames: Sequence[fr.Frame] | SampleFrames, profile: Profile, *,
     (replies) is passed over but keeps its index.  commands: [(index, command)], command a
     code or a name; applied after frame `index`.  method: the filter method (default: the
     profile's, which the firmware is built with).  assume_boot: the first frame is the
-    first after a reset.
+    first after a reset.  The frames of a method with the heading's sigma
+    (frames.SD_METHODS) carry it, and it is compared too; a frame with a sigma for a method
+    without one, or without for one with, is a ReplayError naming the frame.
 
     The frames are taken a block at a time; the steps between two events (a BOOT frame, a
     command, a NO_SAMPLE frame) run through the model as one batch and are compared as
     arrays."""
     cols, is_sample = _as_columns(frames)
     n = len(cols)
+    method = method or profile.filter.method
+    check_sd(cols, is_sample, method)
+    fields = tuple(name for name, _ in compared(method))
+    zeros = (0,) * len(fields)
     pending = _commands_by_index(commands, n)
     model = _model(profile, method)
     res = ReplayResult()
-    counts = {name: 0 for name in FIELDS}
+    counts = {name: 0 for name in fields}
     synced = seen_boot = bool(assume_boot)
-    held = _ZERO_OUTPUTS
+    held = zeros
     last_in: tuple[int, int, int, int] | None = None     # the last step's inputs
     last_seq: int | None = None
     prev_index = -1
@@ -680,9 +795,9 @@ def replay(frames: Sequence[fr.Frame] | SampleFrames, profile: Profile, *,
             spans_in.clear()
         else:
             expected = model.run(*inputs)
-        got = [cols.columns[name][idx].astype(np.int64) for name in FIELDS]
+        got = [cols.columns[name][idx].astype(np.int64) for name in fields]
         differ = np.zeros(len(idx), dtype=bool)
-        for name, e, g in zip(FIELDS, expected, got):
+        for name, e, g in zip(fields, expected, got):
             d = e != g
             counts[name] += int(d.sum())
             differ |= d
@@ -732,7 +847,7 @@ def replay(frames: Sequence[fr.Frame] | SampleFrames, profile: Profile, *,
                     kind = _boot_kind(cols[i], synced and seen_boot, held, last_in)
                     if kind in ("fresh", "unknown"):
                         model.reset()
-                        held = _ZERO_OUTPUTS
+                        held = zeros
                         last_in = None
                         synced = kind == "fresh"
                         res.kept_unknown += kind == "unknown"
@@ -784,11 +899,11 @@ def replay(frames: Sequence[fr.Frame] | SampleFrames, profile: Profile, *,
                                     int(cols.columns["d_right"][i]))
                     res.skipped += 1
                     if outs is None:
-                        outs = [cols.columns[name][lo:hi].tolist() for name in FIELDS]
+                        outs = [cols.columns[name][lo:hi].tolist() for name in fields]
                     got = tuple(o[j] for o in outs)
                     if held != got:
                         res.held_mismatches += 1
-                        for name, e, g in zip(FIELDS, held, got):
+                        for name, e, g in zip(fields, held, got):
                             counts[name] += e != g
                         if first is None:
                             first = (i, None, held, got, prev_index)
@@ -800,7 +915,7 @@ def replay(frames: Sequence[fr.Frame] | SampleFrames, profile: Profile, *,
     res.mismatch_counts = counts
     if first is not None:
         i, step, expected, got, before_index = first
-        name, e, g = next((n, e, g) for n, e, g in zip(FIELDS, expected, got) if e != g)
+        name, e, g = next((n, e, g) for n, e, g in zip(fields, expected, got) if e != g)
         hint = ""
         f = cols[i]
         if step is not None:
@@ -815,7 +930,8 @@ def replay(frames: Sequence[fr.Frame] | SampleFrames, profile: Profile, *,
 def frames_from_log(log: logio.Log) -> SampleFrames:
     """The sample frames of a recorder CSV: Log.extra must hold `seq`, `kit_flags`,
     `yaw_bam`, `bias_q`, `manoeuvre`, `filter_flags`, and may hold `span` (1 when absent: a
-    recording before spans; other extras, e.g. `yaw_deg`, are ignored).  The increments come from `d_left`/`d_right` columns if present, else from
+    recording before spans) and `yaw_sd_q16` (the heading's sigma of a method that has one:
+    the frames then carry it); other extras, e.g. `yaw_deg`, are ignored.  The increments come from `d_left`/`d_right` columns if present, else from
     the cumulative counts as `yawkit record` writes them (host/kit/recorder.py Recorder: the
     sums of the frames' increments from 0 before the first row, so the first row's
     increment is its count; a lost frame has no row and its ticks are in no count)."""
@@ -835,10 +951,13 @@ def frames_from_log(log: logio.Log) -> SampleFrames:
             "yaw_bam": log.extra["yaw_bam"], "bias_q": log.extra["bias_q"],
             "manoeuvre": log.extra["manoeuvre"], "filter_flags": log.extra["filter_flags"],
             "span": log.extra.get("span", np.ones(len(log), dtype=np.int64))}
+    if SD_FIELD in log.extra:
+        cols[SD_FIELD] = log.extra[SD_FIELD]
     limits = {"seq": (0, fr.SEQ_MASK), "kit_flags": (0, 0xFF), "gyro_z": (-32768, 32767),
               "temp": (-32768, 32767), "d_left": (-32768, 32767), "d_right": (-32768, 32767),
               "yaw_bam": (0, 0xFFFFFFFF), "bias_q": (-(1 << 31), (1 << 31) - 1),
-              "manoeuvre": (0, 0xFF), "filter_flags": (0, 0xFF), "span": (0, 0xFF)}
+              "manoeuvre": (0, 0xFF), "filter_flags": (0, 0xFF), "span": (0, 0xFF),
+              SD_FIELD: (0, 0xFFFFFFFF)}
     ints: dict[str, np.ndarray] = {}
     for name, values in cols.items():
         arr = np.asarray(values)
@@ -874,5 +993,6 @@ def replay_log(log: logio.Log | str | Path, profile: Profile, **options) -> Repl
     return replay(frames_from_log(log), profile, **options)
 
 
-__all__ = ["COLUMNS", "COMMAND_NAMES", "FIELDS", "span_shares", "SampleFrames", "SampleFramesBuilder", "Loss", "Mismatch", "RECORD_COLUMNS", "ReplayError",
+__all__ = ["COLUMNS", "COMMAND_NAMES", "COMPARED_SD", "FIELDS", "FIELDS_SD", "SD_FIELD",
+           "check_sd", "compared", "fixed_model", "span_shares", "SampleFrames", "SampleFramesBuilder", "Loss", "Mismatch", "RECORD_COLUMNS", "ReplayError",
            "ReplayResult", "command_code", "frames_from_log", "replay", "replay_log"]

@@ -6,7 +6,8 @@ below. `yawkit verify` (host/cli/verify.py) prints the verdict.
 A raw recording is decoded with yawkit.host.kit.frames.FrameDecoder a block of bytes at a
 time (DECODE_BLOCK), its sample frames kept as columns (replay.SampleFrames) and the
 stream's order as `DecodedFrames`, so a day's recording holds no object per frame; a CSV has the log
-columns plus seq, kit_flags, yaw_bam, bias_q, manoeuvre, filter_flags. A file that is
+columns plus seq, kit_flags, yaw_bam, bias_q, manoeuvre, filter_flags (and yaw_sd_q16, the
+heading's sigma, for a method that has one: gyro-odometry). A file that is
 neither .csv nor .bin / .raw / .dat / .uart is sniffed: a text header with gyro_z is a
 CSV, anything else raw bytes.
 
@@ -33,7 +34,10 @@ fails the verification):
   on a frame that stepped (docs/firmware.md, "No rotation lost over a gap"; the replay
   checks that it covers the NO_SAMPLE periods right before it). The replay checks the rest of what a frame
   holds: a stepped frame's outputs against the model fed its inputs, a NO_SAMPLE frame's
-  outputs against the held ones, seq against the frames before it.
+  outputs against the held ones (the heading's sigma among them for a method that has
+  one; a frame with a sigma for a method without one, or without for one with, is an
+  input error naming the frame: the kit runs another method's firmware), seq against the
+  frames before it.
 - **A CSV's derived columns** (no CRC protects a CSV): t is the tick unwrapped from seq
   over the sample rate as the recorder writes it, yaw_deg (if present) is yaw_bam in
   degrees, both to the recorder's 6 decimals.
@@ -528,7 +532,10 @@ def verify_recording(recording: Recording, prof: profile_mod.Profile,
                      commands: Sequence[str] = (), assume_boot: bool = False) -> Verification:
     """verify() of a recording already loaded (load_recording, recording_from_bytes)."""
     cmds = [parse_command(spec, len(recording.frames)) for spec in commands]
-    result = rp.replay(recording.frames, prof, commands=cmds, assume_boot=assume_boot)
+    try:
+        result = rp.replay(recording.frames, prof, commands=cmds, assume_boot=assume_boot)
+    except rp.ReplayError as exc:        # frames with(out) the sigma the method has
+        raise VerifyInputError(f"{recording.path}: {exc}") from None
     found, notes = problems(recording, prof.kit.sample_hz)
     return Verification(recording, cmds, result, assume_boot, found, notes)
 
