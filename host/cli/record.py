@@ -29,12 +29,13 @@ from yawkit.host.kit.clock import (
     ClockTracker,
     clock_report,
 )
-from yawkit.host.kit.recorder import Recorder
+from yawkit.host.kit.recorder import Recorder, RecordError
 
 RECORD_HELP = """\
 Record the sample frames to a log CSV (host/logio.py format: t, gyro_z, enc_left,
 enc_right, temp) with the kit's outputs as extra columns (seq, kit_flags, yaw_bam,
-bias_q, manoeuvre, filter_flags, yaw_deg). t = seq / sample_hz, unwrapped (monotonic
+bias_q, manoeuvre, filter_flags, yaw_deg, span; yaw_sd_q16, the heading's sigma, when
+the frames carry it: gyro-odometry). t = seq / sample_hz, unwrapped (monotonic
 across the seq wrap and kit restarts); enc_* = the frames' increments summed from 0.
 Every sample frame is a row, NO_SAMPLE ones too (kit_flags tells). A lost frame has
 no row: t jumps there, and yawkit.host.logio.read reports the gap unless --allow-gaps.
@@ -197,7 +198,8 @@ def cmd_record(args: argparse.Namespace) -> int:
           + " (Ctrl-C to stop)", file=sys.stderr, flush=True)
     with common.StopFlag() as stop, hangup_stops(stop), link:
         try:
-            rec.flush()                                        # the header, at once
+            rec.flush()                 # the header, at once where it is known (else at
+            #                             the first frame: whether the frames carry a sigma)
             while True:
                 now = time.monotonic()
                 if stop:
@@ -244,6 +246,12 @@ def cmd_record(args: argparse.Namespace) -> int:
             rec.flush()
         except OSError as exc:
             code, ended = WRITE_FAILED, _write_failed(exc, args.output)
+        except RecordError as exc:              # the frames' format changed (firmware)
+            code, ended = FAILED, f"stopped at a frame the CSV cannot hold: {exc}"
+            try:
+                rec.flush()
+            except OSError as write_exc:
+                code, ended = WRITE_FAILED, _write_failed(write_exc, args.output)
         except KeyboardInterrupt:                              # a second Ctrl-C
             ended = "stopped by Ctrl-C"
             try:
@@ -267,7 +275,7 @@ def cmd_record(args: argparse.Namespace) -> int:
         say(f"ROS 2 bag {bag.summary()}.", sys.stdout)
     if code == OK and rec.rows == 0:
         code = FAILED
-    if code == PORT_CLOSED:
+    if code == PORT_CLOSED or (code == FAILED and rec.rows):
         say(f"yawkit record: {ended}", sys.stderr)
     return code
 

@@ -11,7 +11,14 @@ from yawkit.host.kit.clock import ClockTracker
 
 RECORD_COLUMNS = ("t", "gyro_z", "enc_left", "enc_right", "temp", "seq", "kit_flags",
                   "yaw_bam", "bias_q", "manoeuvre", "filter_flags", "yaw_deg", "span")
+# The heading's sigma [deg / 2^16], after span, in a recording of frames that carry it.
+SD_COLUMN = "yaw_sd_q16"
 HOST_TIME_COLUMN = "host_s"
+
+
+class RecordError(ValueError):
+    """A frame the recording's columns cannot hold: with the heading's sigma after frames
+    without it, or without after frames with it (the kit's firmware changed method)."""
 
 
 class SeqClock:
@@ -102,14 +109,18 @@ class Recorder:
     cumulative sum of the frames' d_left / d_right, from 0 before the first recorded
     frame), temp, then seq, kit_flags, yaw_bam, bias_q, manoeuvre, filter_flags, yaw_deg,
     span (the periods the row's step covered: 1, or more after NO_SAMPLE rows whose
-    samples it took), and with host_times host_s (when the frame's bytes arrived, on the host's monotonic
+    samples it took), yaw_sd_q16 (the heading's sigma [deg / 2^16]) when the frames carry
+    it, and with host_times host_s (when the frame's bytes arrived, on the host's monotonic
     clock from the start of the recording: the kit's clock, host/kit/clock.py).
+    yaw_sd: whether the frames carry the sigma (the column); None: as the first frame
+    does, the header then written with it (RecordError for a frame that differs).
     Every sample frame is a row, NO_SAMPLE ones included (kit_flags tells; their gyro_z
     and temp are 0). A lost frame has no row: t jumps over it, and its encoder ticks are
     missing from the cumulative counts (they travelled in the lost frame)."""
 
     def __init__(self, csv_path: str | Path, sample_hz: int,
-                 raw_path: str | Path | None = None, host_times: bool = False):
+                 raw_path: str | Path | None = None, host_times: bool = False,
+                 yaw_sd: bool | None = None):
         self.hz = sample_hz
         self.csv = SafeFile(csv_path, lines=True)
         try:
@@ -129,8 +140,19 @@ class Recorder:
         self.enc_right = 0
         self.raw_bytes = 0
         self.host_times = host_times
-        columns = RECORD_COLUMNS + ((HOST_TIME_COLUMN,) if host_times else ())
+        self.yaw_sd = yaw_sd
+        if yaw_sd is not None:
+            self._header()
+
+    def _header(self) -> None:
+        columns = RECORD_COLUMNS + ((SD_COLUMN,) if self.yaw_sd else ()) \
+            + ((HOST_TIME_COLUMN,) if self.host_times else ())
         self.csv.append((",".join(columns) + "\n").encode())
+
+    @property
+    def columns_known(self) -> bool:
+        """The header is decided (given, or the first frame came)."""
+        return self.yaw_sd is not None
 
     def add_bytes(self, data: bytes) -> None:
         """Bytes as received, for the raw file (if any)."""
@@ -140,7 +162,18 @@ class Recorder:
 
     def add(self, s: fr.SampleFrame, host_s: float | None = None) -> None:
         """One row for sample frame s (written at the next flush); host_s: when it arrived
-        [s], for the clock estimate."""
+        [s], for the clock estimate. RecordError if s has the sigma and the recording's
+        columns do not, or the other way round."""
+        if self.yaw_sd is None:
+            self.yaw_sd = s.has_sd
+            self._header()
+        elif s.has_sd != self.yaw_sd:
+            have = "with" if self.yaw_sd else "without"
+            raise RecordError(
+                f"frame seq {s.seq}: " + ("no" if self.yaw_sd else "a") + " sigma of the "
+                f"heading (a {fr.OVERHEAD + len(s.payload())}-byte frame) after "
+                f"{self.rows} rows {have} it: the kit's firmware is of another method now; "
+                "record it to another file")
         restarts = self.clock.restarts
         ticks = self.clock.advance(s)
         if self.clock.restarts != restarts:
@@ -152,6 +185,7 @@ class Recorder:
         row = (f"{ticks / self.hz:.6f},{s.gyro_z},{self.enc_left},{self.enc_right},{s.temp},"
                f"{s.seq},{s.kit_flags},{s.yaw_bam},{s.bias_q},{s.manoeuvre},"
                f"{s.filter_flags},{s.yaw_deg:.6f},{s.span}"
+               + (f",{s.yaw_sd_q16}" if self.yaw_sd else "")
                + (f",{host_s if host_s is not None else 0.0:.6f}" if self.host_times else "")
                + "\n")
         self.csv.append(row.encode())
@@ -173,6 +207,13 @@ class Recorder:
         return max(0, self.csv.lines - 1)
 
     def close(self) -> None:
+        if self.yaw_sd is None:             # no frame came: the header of frames without
+            self.yaw_sd = False             # a sigma, so that the file says what it is
+            self._header()
+            try:
+                self.csv.flush()
+            except OSError:
+                pass
         for f in (self.csv, self.raw):
             if f is not None:
                 f.close()
@@ -185,4 +226,5 @@ class Recorder:
         return (self.last_ticks - self.first_ticks + 1) / self.hz
 
 
-__all__ = ["HOST_TIME_COLUMN", "RECORD_COLUMNS", "Recorder", "SafeFile", "SeqClock"]
+__all__ = ["HOST_TIME_COLUMN", "RECORD_COLUMNS", "RecordError", "Recorder", "SD_COLUMN",
+           "SafeFile", "SeqClock"]
