@@ -337,10 +337,11 @@ class BagWriter:
 
 def sample_of_frame(f: Any, t_s: float, enc_left: int, enc_right: int) -> Sample:
     """A kit's sample frame (host/kit/frames.py) at kit time t_s with the cumulative
-    encoder counts so far, as the recorder writes its row."""
+    encoder counts so far, as the recorder writes its row (the heading's sigma where the
+    frame carries it)."""
     return Sample(t_s=t_s, gyro_z=f.gyro_z, temp=f.temp, enc_left=enc_left,
                   enc_right=enc_right, kit_flags=f.kit_flags, has_sample=f.has_sample,
-                  yaw_deg=f.yaw_deg)
+                  yaw_deg=f.yaw_deg, yaw_sd_deg=f.yaw_sd_deg)
 
 
 def bam_to_deg(yaw_bam: np.ndarray) -> np.ndarray:

@@ -32,18 +32,21 @@ Stamps: the log's t. docs/host_tools.md, "ROS 2 and Foxglove"."""
 
 def yaw_of(log: Log, prof: Any, method: str | None) -> tuple[str, np.ndarray, np.ndarray | None]:
     """(method, yaw [deg] per row, its sigma [deg] or None): the kit's own yaw_deg column
-    by default where the log has one (a recording), else the profile's [filter] method."""
+    by default where the log has one (a recording; its sigma from the column yaw_sd_q16
+    where the kit sent one), else the profile's [filter] method."""
     from yawkit.host.compare import evaluate
 
     if method is None:
         method = KIT if {"yaw_bam", "yaw_deg"} & set(log.extra) else prof.filter.method
     if method == KIT:
+        sd_q16 = log.extra.get("yaw_sd_q16")      # the kit's sigma [deg / 2^16]
+        kit_sd = None if sd_q16 is None else np.asarray(sd_q16, dtype=float) / 65536.0
         if "yaw_bam" in log.extra:                 # exact (yaw_deg has 6 decimals)
-            return KIT, ros2.bam_to_deg(log.extra["yaw_bam"]), None
+            return KIT, ros2.bam_to_deg(log.extra["yaw_bam"]), kit_sd
         if "yaw_deg" not in log.extra:
             raise LogError(f"{log.source}: --method kit needs the column yaw_deg (a log "
                            "written by yawkit record); give --method NAME to compute one")
-        return KIT, np.asarray(log.extra["yaw_deg"], dtype=float), None
+        return KIT, np.asarray(log.extra["yaw_deg"], dtype=float), kit_sd
     if method not in evaluate.METHODS:
         raise CliError(f"--method {method!r}: expected {KIT} or one of "
                        + ", ".join(evaluate.METHODS))

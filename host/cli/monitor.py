@@ -23,8 +23,8 @@ from yawkit.host.kit.units import Units, bam_delta_deg
 from yawkit.host.spec import profile as profile_mod
 
 MONITOR_HELP = """\
-Live view of a kit: yaw, the kit's yaw rate, the raw gyro rate, the I-controller
-bias, the manoeuvre, kit and filter flags and the link statistics (frames, lost,
+Live view of a kit: yaw (and its 1-sigma where the kit sends one: gyro-odometry),
+the kit's yaw rate, the raw gyro rate, the I-controller bias, the manoeuvre, kit and filter flags and the link statistics (frames, lost,
 CRC errors, bytes skipped, frame rate), refreshed a few times a second. When
 stdout is not a terminal: one line of key=value pairs per refresh."""
 
@@ -100,6 +100,8 @@ class MonitorView:
             "kit": link_mod.flags_text(link_mod.kit_flag_names(s.kit_flags)),
             "filter": link_mod.flags_text(link_mod.filter_flag_names(s.filter_flags)),
             "age": f"{age:.1f}"})
+        if s.yaw_sd_deg is not None:        # the heading's 1-sigma, where the method has one
+            v["sd"] = f"{s.yaw_sd_deg:.3f}"
         return v
 
     def line(self) -> str:
@@ -108,10 +110,10 @@ class MonitorView:
         if "seq" not in v:
             return (f"no frames yet bytes={self.link.bytes_received} skipped={v['skipped']} "
                     f"crc={v['crc']}")
-        keys = ("seq", "t", "yaw", "rate", "gyro", "residual", "manoeuvre", "kit",
+        keys = ("seq", "t", "yaw", "sd", "rate", "gyro", "residual", "manoeuvre", "kit",
                 "filter",
                 "frames", "lost", "crc", "skipped", "fps")
-        return " ".join(f"{k}={v[k]}" for k in keys)
+        return " ".join(f"{k}={v[k]}" for k in keys if k in v)
 
     def block(self, title: str) -> list[str]:
         """The terminal view (TTY output)."""
@@ -123,6 +125,7 @@ class MonitorView:
         return [
             title,
             f"  yaw      {v['yaw']:>10} deg      seq {v['seq']:>6}   t {v['t']} s"
+            + (f"   sigma {v['sd']} deg" if "sd" in v else "")
             + (f"   (no frame for {v['age']} s)" if stale else ""),
             f"  rate     {v['rate']:>10} deg/s    gyro {v['gyro']} deg/s",
             f"  residual {v['residual']:>10} deg/s    manoeuvre {v['manoeuvre']}   (bias "
@@ -283,8 +286,8 @@ def _monitor(args: argparse.Namespace, prof: profile_mod.Profile, trace: PlotTra
     baud = getattr(link.serial, "baudrate", args.baud)
     title = f"yawkit monitor  {link.name} at {baud} baud   (Ctrl-C to quit)"
     if not tty:
-        print(f"# yawkit monitor on {link.name} at {baud} baud: yaw [deg]; rate = the kit's "
-              "yaw rate, gyro = the raw z rate [deg/s]; bias = the I-controller [deg/s]; "
+        print(f"# yawkit monitor on {link.name} at {baud} baud: yaw [deg]; sd = its 1-sigma "
+              "[deg] (methods that send one); rate = the kit's yaw rate, gyro = the raw z rate [deg/s]; bias = the I-controller [deg/s]; "
               "t = seq / sample_hz [s]; fps = sample frames per second", flush=True)
     interval = max(0.05, args.interval)
     end = None if args.duration is None else time.monotonic() + args.duration
