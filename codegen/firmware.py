@@ -17,7 +17,7 @@ from typing import Any
 import jinja2
 
 from yawkit.host import __version__ as FW_VERSION
-from yawkit.host.kit.frames import SAMPLE_FRAME_SIZE
+from yawkit.host.kit.frames import sample_frame_bytes
 from yawkit.host.kit.motion import STILL_S, still_ticks
 from yawkit.host.spec.mpu6050 import DLPF_CFG_BY_HZ, accepted_who_am_i
 from yawkit.host.spec.profile import KitConfig, Profile, ProfileError
@@ -217,15 +217,17 @@ def uart_setting(f_cpu: int, baud: int, where: str = "kit.baud") -> UartSetting:
 
 
 def check_link_load(baud: float, sample_hz: int, where: str = "kit.baud",
-                    configured: int | None = None) -> float:
-    """Share of the line the sample frames take (10 bits a byte) at the achieved baud; an
-    error above 75 %, naming the configured value."""
-    load = SAMPLE_FRAME_SIZE * 10 * sample_hz / baud
+                    configured: int | None = None, method: str | None = None) -> float:
+    """Share of the line the sample frames of the filter method take (10 bits a byte; a
+    method with the heading's sigma sends 4 bytes more: frames.sample_frame_bytes) at the
+    achieved baud; an error above 75 %, naming the configured value."""
+    size = sample_frame_bytes(method)
+    load = size * 10 * sample_hz / baud
     if load > LINK_MAX_LOAD:
-        need = SAMPLE_FRAME_SIZE * 10 * sample_hz / LINK_MAX_LOAD
+        need = size * 10 * sample_hz / LINK_MAX_LOAD
         shown = f"{configured}" if configured is not None else f"{baud:.0f}"
         raise FirmwareConfigError(
-            f"{where} = {shown}: {SAMPLE_FRAME_SIZE}-byte frames at kit.sample_hz = "
+            f"{where} = {shown}: {size}-byte frames at kit.sample_hz = "
             f"{sample_hz} take {load * 100:.0f} % of the line (at most "
             f"{LINK_MAX_LOAD * 100:g} % leaves room for replies); use {need:.0f} baud or more")
     return load
@@ -371,7 +373,8 @@ def firmware_context(profile: Profile) -> dict[str, Any]:
     src = profile.source
     t1 = timer1_setting(k.f_cpu_hz, k.sample_hz, f"{src}: kit.sample_hz")
     uart = uart_setting(k.f_cpu_hz, k.baud, f"{src}: kit.baud")
-    load = check_link_load(uart.actual_baud, k.sample_hz, f"{src}: kit.baud", k.baud)
+    load = check_link_load(uart.actual_baud, k.sample_hz, f"{src}: kit.baud", k.baud,
+                           profile.filter.method)
     twi = twi_setting(k.f_cpu_hz, g.i2c_hz, f"{src}: gyro.i2c_hz")
     mpu = mpu_registers(profile)
     wheels = encoder_wheels(profile)

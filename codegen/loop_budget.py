@@ -30,7 +30,8 @@ k worst steps) still fits the period, within what the FIFO holds
 `check_loop_budget` returns the budget of the span_max tick, the longest the firmware
 runs.
 
-The bytes per tick are `SAMPLE_FRAME_BYTES` of host/kit/frames.py (one sample frame),
+The bytes per tick are `sample_frame_bytes(method)` of host/kit/frames.py (one sample
+frame: `SAMPLE_FRAME_BYTES`, 4 more with the heading's sigma of a method that has one),
 read when the budget is computed: the frame format lives there.
 """
 from __future__ import annotations
@@ -147,9 +148,10 @@ def encoder_edge_cycles(profile: Profile) -> tuple[int, int]:
     return cost_a, cost_b
 
 
-def frame_bytes_per_tick() -> int:
-    """Bytes the kit sends every tick: one sample frame (host/kit/frames.py)."""
-    return int(frames.SAMPLE_FRAME_BYTES)
+def frame_bytes_per_tick(method: str | None = None) -> int:
+    """Bytes the kit sends every tick: one sample frame of the filter method
+    (host/kit/frames.py)."""
+    return int(frames.sample_frame_bytes(method))
 
 
 @dataclass(frozen=True)
@@ -210,7 +212,7 @@ def loop_budget(profile: Profile, span: int = 1) -> LoopBudget:
     that the hardware makes them within 2 %), whose read covers `span` periods and which
     steps the filter as often."""
     k, g = profile.kit, profile.gyro
-    frame_bytes = frame_bytes_per_tick()
+    frame_bytes = frame_bytes_per_tick(profile.filter.method)
     isr = (TIMER_ISR_CYCLES + encoder_isr_cycles(profile)
            + (frame_bytes + 1) * UART_ISR_CYCLES)
     return LoopBudget(sample_hz=k.sample_hz, f_cpu_hz=k.f_cpu_hz, i2c_hz=g.i2c_hz,
