@@ -53,6 +53,7 @@ Steps, per sample:
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -530,28 +531,62 @@ class GyroOdometryFilter:
     # ------------------------------------------------------------------ logs
     def run_arrays(self, gyro_lsb: np.ndarray, d_left: np.ndarray, d_right: np.ndarray,
                    temp_lsb: np.ndarray | None = None) -> GyroOdometryTrace:
-        n = len(gyro_lsb)
-        temps = np.zeros(n, dtype=np.int64) if temp_lsb is None else np.asarray(temp_lsb)
-        out = np.empty((n, 6))
-        eps0 = np.empty(n)
-        step = self._step
         gyro, left, right = np.asarray(gyro_lsb), np.asarray(d_left), np.asarray(d_right)
-        # in chunks: Python lists of a day's samples would hold ~36 B per value
-        for start in range(0, n, RUN_CHUNK):
-            stop = min(n, start + RUN_CHUNK)
-            for i, (g, dl, dr, tc) in enumerate(zip(gyro[start:stop].tolist(),
-                                                    left[start:stop].tolist(),
-                                                    right[start:stop].tolist(),
-                                                    temps[start:stop].tolist()), start):
-                out[i] = step(g, dl, dr, tc)
-                eps0[i] = self.eps0_lsb
-        return GyroOdometryTrace(out[:, 0], out[:, 1], out[:, 2], out[:, 3].astype(np.int8),
-                                 out[:, 4], out[:, 5].astype(np.uint8), eps0 / self.sens)
+        temps = None if temp_lsb is None else np.asarray(temp_lsb)
+
+        def chunk(start: int, stop: int) -> tuple[np.ndarray, ...]:
+            return gyro[start:stop], left[start:stop], right[start:stop], \
+                _zeros(stop - start) if temps is None else temps[start:stop]
+        return self._run_chunks(len(gyro), chunk)
 
     def run(self, log: Log) -> GyroOdometryTrace:
         self.reset()
-        d_left, d_right = log.increments()
-        return self.run_arrays(log.gyro_z, d_left, d_right, log.temp)
+        enc_left, enc_right = np.asarray(log.enc_left), np.asarray(log.enc_right)
+        temps = None if log.temp is None else np.asarray(log.temp)
+
+        def chunk(start: int, stop: int) -> tuple[np.ndarray, ...]:
+            # log.increments() of these samples (the first sample's is 0): a day's
+            # increments are not held whole beside the log
+            return (log.gyro_z[start:stop], _increments(enc_left, start, stop),
+                    _increments(enc_right, start, stop),
+                    _zeros(stop - start) if temps is None else temps[start:stop])
+        return self._run_chunks(len(log), chunk)
+
+    def _run_chunks(self, n: int, chunk: Callable[[int, int], tuple[np.ndarray, ...]]
+                    ) -> GyroOdometryTrace:
+        """step() over the n samples that chunk(start, stop) gives a run at a time, the
+        outputs written into arrays made for the whole log (one per output, none held
+        twice). In chunks: Python lists of a day's samples would hold ~36 B per value."""
+        rate, bias, yaw_sd, yaw = (np.empty(n) for _ in range(4))
+        manoeuvre, flags = np.empty(n, dtype=np.int8), np.empty(n, dtype=np.uint8)
+        eps0 = np.empty(n)
+        out = np.empty((min(n, RUN_CHUNK), 6))
+        step = self._step
+        for start in range(0, n, RUN_CHUNK):
+            stop = min(n, start + RUN_CHUNK)
+            gyro, left, right, temps = chunk(start, stop)
+            for i, (g, dl, dr, tc) in enumerate(zip(gyro.tolist(), left.tolist(),
+                                                    right.tolist(), temps.tolist())):
+                out[i] = step(g, dl, dr, tc)
+                eps0[start + i] = self.eps0_lsb
+            m = stop - start
+            for column, values in enumerate((rate, bias, yaw_sd, manoeuvre, yaw, flags)):
+                values[start:stop] = out[:m, column]     # as .astype(int8 / uint8) did
+        return GyroOdometryTrace(rate, bias, yaw_sd, manoeuvre, yaw, flags,
+                                 np.divide(eps0, self.sens, out=eps0))
+
+
+def _increments(counts: np.ndarray, start: int, stop: int) -> np.ndarray:
+    """np.diff(counts, prepend=counts[:1])[start:stop] (Log.increments) without the
+    rest."""
+    if not start:
+        return np.diff(counts[:stop], prepend=counts[:1])
+    return np.diff(counts[start - 1:stop])
+
+
+def _zeros(n: int) -> np.ndarray:
+    """The temperature of a log without one (as the filter takes it: 0)."""
+    return np.zeros(n, dtype=np.int64)
 
 
 @dataclass
@@ -568,7 +603,8 @@ class GyroOdometryTrace:
         from yawkit.host.estimate import Estimate
 
         calibrating = (self.flags & mv.FLAG_CALIBRATING) != 0
-        total = np.where(calibrating, np.nan, self.eps0_dps - self.bias_dps)
+        total = np.subtract(self.eps0_dps, self.bias_dps)  # np.where(calibrating, nan, ...)
+        total[calibrating] = np.nan
         return Estimate(name, self.yaw_deg, self.bias_dps,
                         extra={"rate_dps": self.rate_dps, "manoeuvre": self.manoeuvre,
                                "flags": self.flags, "bias_total_dps": total,
