@@ -517,6 +517,10 @@ static void kit_tick(uint8_t ticks, uint8_t *buf)
     s.bias_q = keep.out.bias_q;
     s.manoeuvre = keep.out.manoeuvre;
     s.filter_flags = keep.out.flags;
+#ifdef YF_HAS_YAW_SD
+    s.yaw_sd_q16 = keep.out.yaw_sd_q16;     /* the heading's 1-sigma: 4 bytes more */
+    s.has_sd = 1u;
+#endif
     (void)uart_write(buf, frame_encode_span(buf, &s, m.span));
     /* each event at most once per KIT_ENC_EVENT_TICKS */
     if (event_due(&kit.enc_event, &kit.event_wait)) {
