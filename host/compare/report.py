@@ -124,6 +124,10 @@ ZOOM_S = 24.0
 # no aliasing) with at most 4 * THIN_BINS points. Only what is drawn is thinned: the
 # numbers in report.md are computed on every sample.
 THIN_BINS = 2048
+# The whole-length work on a curve (thinning, unwrapping, dead reckoning) goes a chunk of
+# samples at a time, with the same operations on the same values: a day's curve is 35 MB
+# an array, and np.unwrap alone made six of them at once.
+CHUNK = 1 << 16
 
 
 def thin(*curves: np.ndarray, bins: int | None = None) -> np.ndarray:
@@ -139,19 +143,21 @@ def thin(*curves: np.ndarray, bins: int | None = None) -> np.ndarray:
     starts = np.arange(0, n, size)
     keep = [starts, np.minimum(starts + size, n) - 1]
     full = (n // size) * size
+    rows_at_a_time = max(1, CHUNK // size)
     for curve in curves:
         y = np.asarray(curve, dtype=float)
         for part, offset in ((y[:full].reshape(-1, size), 0), (y[full:][None, :], full)):
-            if part.size == 0:
-                continue
-            base = offset + np.arange(part.shape[0]) * size
-            nan = np.isnan(part)
-            keep.append(base + np.argmin(np.where(nan, np.inf, part), axis=1))
-            keep.append(base + np.argmax(np.where(nan, -np.inf, part), axis=1))
-            if nan.any():
-                rows = nan.any(axis=1)
-                keep.append((base + np.argmax(nan, axis=1))[rows])
-            del nan
+            for first in range(0, part.shape[0] if part.size else 0, rows_at_a_time):
+                runs = part[first:first + rows_at_a_time]
+                base = offset + (first + np.arange(runs.shape[0])) * size
+                nan = np.isnan(runs)
+                if not nan.any():
+                    keep.append(base + np.argmin(runs, axis=1))
+                    keep.append(base + np.argmax(runs, axis=1))
+                    continue
+                keep.append(base + np.argmin(np.where(nan, np.inf, runs), axis=1))
+                keep.append(base + np.argmax(np.where(nan, -np.inf, runs), axis=1))
+                keep.append((base + np.argmax(nan, axis=1))[nan.any(axis=1)])
     return np.unique(np.concatenate(keep))
 
 
@@ -164,7 +170,11 @@ def _plot(ax: Axes, x: np.ndarray, y: np.ndarray, *args: Any, **style: Any) -> N
 
 
 def _is_time(x: np.ndarray) -> bool:
-    return x.ndim == 1 and (x.size < 2 or bool(x[-1] >= x[0]) and bool(np.all(np.diff(x) >= 0)))
+    """x is one-dimensional and never decreases (np.diff taken a chunk at a time)."""
+    if x.ndim != 1 or x.size < 2:
+        return x.ndim == 1
+    return bool(x[-1] >= x[0]) and all(bool(np.all(np.diff(x[i:i + CHUNK + 1]) >= 0))
+                                       for i in range(0, x.size - 1, CHUNK))
 
 
 def _style(name: str, label: str | None = None) -> dict[str, Any]:
@@ -172,8 +182,67 @@ def _style(name: str, label: str | None = None) -> dict[str, Any]:
             "label": name if label is None else label}
 
 
+def _unwrap_chunks(yaw_deg: np.ndarray) -> Iterator[np.ndarray]:
+    """np.unwrap(np.radians(yaw_deg)) in consecutive chunks of at most CHUNK samples: the
+    same values bit for bit (np.unwrap's own operations at its default period, the sample
+    before a chunk and the running sum of the corrections carried over), without the
+    temporaries of the whole length that np.unwrap makes."""
+    y = np.asarray(yaw_deg)
+    period = 2 * math.pi
+    high = period / 2
+    low = -high
+    before: np.ndarray | None = None           # the radians of the sample before
+    carried: np.ndarray | None = None          # the corrections' sum up to it
+    for start in range(0, len(y), CHUNK):
+        p = np.radians(y[start:start + CHUNK])
+        dd = np.diff(p) if before is None else np.diff(np.concatenate((before, p)))
+        ddmod = np.mod(dd - low, period) + low
+        np.copyto(ddmod, high, where=(ddmod == low) & (dd > 0))
+        correction = ddmod - dd
+        np.copyto(correction, 0, where=abs(dd) < high)
+        # a cumulative sum is sequential: started from the sum so far it goes on exactly
+        total = correction.cumsum() if carried is None else \
+            np.concatenate((carried, correction)).cumsum()[1:]
+        if total.size:
+            carried = total[-1:]
+        yield np.concatenate((p[:1], p[1:] + total)) if before is None else p + total
+        before = p[-1:]
+
+
 def _unwrapped(yaw_deg: np.ndarray) -> np.ndarray:
-    return np.degrees(np.unwrap(np.radians(yaw_deg)))
+    """np.degrees(np.unwrap(np.radians(yaw_deg))), the same values, a chunk at a time."""
+    out = np.empty(len(yaw_deg))
+    pos = 0
+    for part in _unwrap_chunks(yaw_deg):
+        np.degrees(part, out=out[pos:pos + len(part)])
+        pos += len(part)
+    return out
+
+
+def _dead_reckon(distance_m: np.ndarray, yaw_deg: np.ndarray,
+                 start: tuple[float, float]) -> trajectory.Path2D:
+    """trajectory.dead_reckon(distance_m, yaw_deg, start), the same values, a chunk at a
+    time (its unwrap, headings and products are not made for the whole length)."""
+    n = len(yaw_deg)
+    x_m, y_m = np.empty(n), np.empty(n)
+    pos = 0
+    before: np.ndarray | None = None
+    carried: list[np.ndarray | None] = [None, None]
+    for yaw in _unwrap_chunks(np.asarray(yaw_deg, dtype=float)):
+        k = len(yaw)
+        heading = np.concatenate([yaw[:1], 0.5 * (yaw[1:] + yaw[:-1])]) if before is None \
+            else 0.5 * (yaw + np.concatenate((before, yaw[:-1])))
+        distance = distance_m[pos:pos + k]
+        for j, (trig, out) in enumerate(((np.cos, x_m), (np.sin, y_m))):
+            travel = distance * trig(heading)
+            sums = travel.cumsum() if carried[j] is None else \
+                np.concatenate((carried[j], travel)).cumsum()[1:]
+            if sums.size:
+                carried[j] = sums[-1:]
+            np.add(start[j], sums, out=out[pos:pos + k])
+        before = yaw[-1:]
+        pos += k
+    return trajectory.Path2D(x_m, y_m)
 
 
 def _save(fig: Figure, path: Path) -> Path:
@@ -262,7 +331,7 @@ def sketch(log: Log, context: Context, name: str, est: Estimate,
     if est.extra.get("bias_total_dps") is not None:
         out.bias = _line(t, est.extra["bias_total_dps"])
     if context.distance is not None:
-        track = trajectory.dead_reckon(context.distance, est.yaw_deg, context.start)
+        track = _dead_reckon(context.distance, est.yaw_deg, context.start)
         if context.truth is None or context.truth.path is None:   # no true path: the widest
             context.extent_m = max(context.extent_m, track.extent_m)
         out.path, out.path_x, out.path_y = (_line(track.x_m, track.y_m),
@@ -579,6 +648,22 @@ class Report:
         return no_truth.format_table(self.real, markdown=markdown)
 
 
+# What the report reads of an estimate besides its yaw: the sketches' rate and whole bias,
+# ZARU's figure's band and marks, and without truth the unwrapped yaw the score takes.
+SKETCHED = ("rate_dps", "bias_total_dps")
+ZARU_FIGURE = ("bias_sd_dps", "fused", "rejected")
+NO_TRUTH_SCORE = ("yaw_unwrapped_deg",)
+
+
+def for_report(name: str, est: Estimate, has_truth: bool) -> Estimate:
+    """The estimate with only what the report reads of it (SKETCHED, ...): the rest of a
+    method's outputs (flags, its sd, a second bias) is let go before it is scored."""
+    keys = SKETCHED + (ZARU_FIGURE if name == "zaru" else ()) \
+        + (() if has_truth else NO_TRUTH_SCORE)
+    return Estimate(est.name, est.yaw_deg,
+                    extra={k: est.extra[k] for k in keys if k in est.extra})
+
+
 def run_one_at_a_time(log: Log, profile: Profile,
                       names: Sequence[str]) -> Iterator[tuple[str, Estimate]]:
     """Each method's estimate in turn (evaluate.check_methods first): the caller lets each
@@ -629,6 +714,7 @@ def make_report(log: Log, profile: Profile,
     names: list[str] = []
     for name, est in pairs:
         names.append(name)
+        est = for_report(name, est, has_truth)
         if has_truth:
             m = score(est, log)
             result.metrics[name] = m
