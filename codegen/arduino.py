@@ -15,7 +15,7 @@ from typing import Any
 from yawkit.host import __version__
 from yawkit.host.spec.profile import Profile
 
-from .firmware import mpu_registers, mpu_start_s, profile_id
+from .firmware import BUSY_PIN, mpu_registers, mpu_start_s, profile_id
 from .generate import render, write_filter_sources
 from .paths import firmware_source_dir
 
@@ -61,6 +61,11 @@ def arduino_context(profile: Profile, method: str | None = None) -> dict[str, An
                            "period is whole microseconds; choose a rate that divides 1e6")
     keys = ("left_a", "left_b", "right_a", "right_b")
     names = {key: getattr(e, key) for key in keys}
+    for key, name in names.items():
+        if name == BUSY_PIN:
+            raise ArduinoError(f"{profile.source}: encoders.{key} = {name!r}: that is pin "
+                               f"{uno_pin(name)}, the examples' busy pin (the kit firmware's "
+                               "too); choose another pin")
     return {
         "library": LIBRARY,
         "version": __version__,
@@ -78,6 +83,7 @@ def arduino_context(profile: Profile, method: str | None = None) -> dict[str, An
         "mpu_start_ms": round(mpu_start_s(profile) * 1000),
         "enc_mode": e.mode,
         "pins": {key: uno_pin(name) for key, name in names.items()},
+        "busy_pin": uno_pin(BUSY_PIN),
         "pin_names": names,
     }
 
