@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from yawkit.host import __version__
+from yawkit.host.kit.motion import STILL_S, still_ticks
 from yawkit.host.spec.profile import Profile
 
 from .firmware import BUSY_PIN, mpu_registers, mpu_start_s, profile_id
@@ -84,6 +85,8 @@ def arduino_context(profile: Profile, method: str | None = None) -> dict[str, An
         "enc_mode": e.mode,
         "pins": {key: uno_pin(name) for key, name in names.items()},
         "busy_pin": uno_pin(BUSY_PIN),
+        "still_ticks": still_ticks(k.sample_hz),
+        "still_ms": f"{STILL_S * 1000:g}",
         "pin_names": names,
     }
 

@@ -22,6 +22,7 @@ from yawkit.codegen.firmware import profile_id
 from yawkit.codegen.generate import write_filter_sources
 from yawkit.host import __version__, exitcodes
 from yawkit.host.kit import frames as fr
+from yawkit.host.kit.motion import Motion
 from yawkit.host.kit import verify as kv
 from yawkit.host.sim.simulate import simulate
 from yawkit.host.spec import manoeuvre as mv
@@ -98,14 +99,20 @@ def test_the_examples_compile_for_the_uno_without_a_warning(builds, library, exa
 def test_record_and_verify_on_the_sketch_in_the_virtual_kit(builds, profile, profile_toml,
                                                             harness, tmp_path):
     """The user's workflow on the Telemetry sketch in the virtual kit, through its pty:
-    `yawkit record` of 14 s of a cleaning run until the kit stops, a reset-yaw, a ping
-    and a recalibrate sent meanwhile, then `yawkit verify` on the raw bytes: exit 0, every
-    step replayed through the model bit for bit. Besides: the commands act at the frames
-    that say so, and the stepped frames carry the log's samples."""
+    `yawkit record` of 14 s of a cleaning run until the kit stops (still until 5.9 s, then
+    driving), commands sent meanwhile, then `yawkit verify` on the raw bytes: exit 0, every
+    step replayed through the model bit for bit, the refusals where the wheels moved.
+    Besides: the commands act at the frames that say so, as the kit firmware acts on them
+    (a recalibrate while still obeyed; while driving a reset-yaw and a recalibrate refused
+    with the kit's reply, a forced reset-yaw obeyed), and the stepped frames carry the
+    log's samples."""
     elf, _ = builds["Telemetry"]
     log = simulate("cleaning", profile, duration_s=14, seed=1)
-    rx = [(8.0, fr.encode_command(fr.CMD_RESET_YAW)), (9.0, fr.encode_command(fr.CMD_PING)),
-          (11.0, fr.encode_command(fr.CMD_RECALIBRATE))]
+    rx = [(2.0, fr.encode_command(fr.CMD_RECALIBRATE)),     # still: the calibration again
+          (8.0, fr.encode_command(fr.CMD_RESET_YAW)),       # driving: refused
+          (8.5, fr.encode_command(fr.CMD_RESET_YAW, force=True)),
+          (9.0, fr.encode_command(fr.CMD_PING)),
+          (10.0, fr.encode_command(fr.CMD_RECALIBRATE))]    # driving: refused
     csv_path, raw_path = tmp_path / "run.csv", tmp_path / "run.bin"
     kit = vk.VirtualKit(elf, log, profile=profile, harness=harness, realtime=None, rx=rx,
                         extra_args=["--pty-wait", "30"])   # powers on once record has it
@@ -125,6 +132,7 @@ def test_record_and_verify_on_the_sketch_in_the_virtual_kit(builds, profile, pro
     assert code == exitcodes.PORT_CLOSED, stderr
     code, stdout, stderr = _yawkit(["verify", str(raw_path), "--profile", str(profile_toml)])
     assert code == 0, stdout + stderr
+    assert "2 commands refused by the kit while the wheels moved" in stdout, stdout
 
     recording = kv.load_recording(raw_path)
     check = kv.verify_recording(recording, profile)
@@ -133,10 +141,14 @@ def test_record_and_verify_on_the_sketch_in_the_virtual_kit(builds, profile, pro
     assert check.result.steps == len(frames) - 1 >= 690          # all but the BOOT frame
     flags = np.array([f.kit_flags for f in frames])
     assert flags[0] == fr.KIT_BOOT | fr.KIT_NO_SAMPLE | fr.KIT_SENSOR_MISSING
-    assert np.count_nonzero(flags & fr.KIT_CMD_RESET_YAW) == 1
-    assert np.count_nonzero(flags & fr.KIT_CMD_RECAL) >= 1
-    assert [r.text for r in recording.replies] == [
-        f"yawkit-arduino {__version__} profile={profile_id(profile)} whoami=0x68"]
+    moving = _moving(frames, profile.kit.sample_hz)     # what a command after frame j found
+    (reset,) = np.flatnonzero(flags & fr.KIT_CMD_RESET_YAW)  # the forced one
+    (recal,) = np.flatnonzero(flags & fr.KIT_CMD_RECAL)      # and no wheel moved meanwhile
+    assert moving[reset - 1] and not moving[recal - 1] and 50 < recal < reset
+    assert [(r.command, r.text) for r in recording.replies] == [
+        (fr.CMD_RESET_YAW, fr.REFUSED_TEXT),
+        (fr.CMD_PING, f"yawkit-arduino {__version__} profile={profile_id(profile)} whoami=0x68"),
+        (fr.CMD_RECALIBRATE, fr.REFUSED_TEXT)]
     gyro = np.array([f.gyro_z for f in frames])[1:]
     assert np.array_equal(gyro, log.gyro_z[1:len(frames)])    # sample k in tick k
     yaw = np.array([f.yaw_bam for f in frames])
@@ -252,6 +264,20 @@ def _define(src: Path, name: str) -> float:
     assert match, f"{name} not in {src}"
     value = match.group(1)
     return _define(src, value) if re.fullmatch(r"[A-Z_][A-Z0-9_]*", value) else float(value)
+
+
+def _moving(frames, sample_hz: int) -> list[bool]:
+    """After each frame, whether the wheels move by the kit's rule (host/kit/motion.py),
+    from the frames' counts: the BOOT frame's are not counted."""
+    motion = Motion(sample_hz)
+    out = []
+    for f in frames:
+        if f.kit_flags & fr.KIT_BOOT:
+            motion.boot()
+        else:
+            motion.update(f.d_left, f.d_right)
+        out.append(motion.moving)
+    return out
 
 
 def _yawkit(argv: list[str]) -> tuple[int, str, str]:
