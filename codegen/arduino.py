@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from yawkit.host import __version__
+from yawkit.host.kit.frames import method_has_sd
 from yawkit.host.kit.motion import STILL_S, still_ticks
 from yawkit.host.spec.profile import Profile
 
@@ -73,6 +74,7 @@ def arduino_context(profile: Profile, method: str | None = None) -> dict[str, An
         "source": profile.source,
         "profile_id": profile_id(profile),
         "method": method or profile.filter.method,
+        "has_sd": method_has_sd(method or profile.filter.method),
         "sample_hz": k.sample_hz,
         "period_us": 1_000_000 // k.sample_hz,
         "baud": k.baud,

@@ -105,7 +105,7 @@ def test_record_and_verify_on_the_sketch_in_the_virtual_kit(builds, profile, pro
     Besides: the commands act at the frames that say so, as the kit firmware acts on them
     (a recalibrate while still obeyed; while driving a reset-yaw and a recalibrate refused
     with the kit's reply, a forced reset-yaw obeyed), and the stepped frames carry the
-    log's samples."""
+    log's samples, and the heading's sigma where the method has one."""
     elf, _ = builds["Telemetry"]
     log = simulate("cleaning", profile, duration_s=14, seed=1)
     rx = [(2.0, fr.encode_command(fr.CMD_RECALIBRATE)),     # still: the calibration again
@@ -153,6 +153,10 @@ def test_record_and_verify_on_the_sketch_in_the_virtual_kit(builds, profile, pro
     assert np.array_equal(gyro, log.gyro_z[1:len(frames)])    # sample k in tick k
     yaw = np.array([f.yaw_bam for f in frames])
     assert len(np.unique(yaw)) > 100 and {f.manoeuvre for f in frames} == {0, 1, 2}
+    # The heading's sigma in every frame, as the kit sends it, if the method has one.
+    has_sd = fr.method_has_sd(profile.filter.method)
+    assert {f.yaw_sd_q16 is not None for f in frames} == {has_sd}
+    assert not has_sd or len({f.yaw_sd_q16 for f in frames}) > 100
     assert csv_path.read_text().count("\n") == len(frames) + 1        # and the header
 
 
