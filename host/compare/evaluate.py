@@ -72,15 +72,23 @@ def drift_slope(t: np.ndarray, err: np.ndarray,
     return float(np.sum(products) / sum_tt)
 
 
+def _centred_from_start(t: np.ndarray, work: np.ndarray) -> tuple[np.ndarray, float]:
+    """centred_time(t - t[0]), the same values, made in place (work: an array like t to
+    square in). Made per score, not held for every method of a log (a day's is 35 MB)."""
+    tc = t - t[0]
+    if tc.dtype != np.float64 or work.dtype != np.float64:     # centred_time's promotions
+        return centred_time(tc)
+    np.subtract(tc, np.mean(tc), out=tc)
+    return tc, float(np.sum(np.multiply(tc, tc, out=work)))
+
+
 def score(estimate: Estimate, log: Log) -> Metrics:
-    """Metrics of the accumulated error (accumulated_error_deg). Two arrays of the log's
-    length at a time: the error and one to work in."""
+    """Metrics of the accumulated error (accumulated_error_deg). Three arrays of the log's
+    length at a time: the error, the centred time and one to work in."""
     err = accumulated_error_deg(estimate, log)
     work = np.empty_like(err)
     longer = len(err) > 1 and log.t[-1] - log.t[0] > 0
-    slope = drift_slope(log.t, err, peers.derived(log, "t_centred",
-                                                  lambda: centred_time(log.t - log.t[0])),
-                        work) if longer else 0.0
+    slope = drift_slope(log.t, err, _centred_from_start(log.t, work), work) if longer else 0.0
     return Metrics(final_abs_err_deg=float(abs(err[-1])),
                    max_abs_err_deg=float(np.max(np.abs(err, out=work))),
                    rms_err_deg=float(np.sqrt(np.mean(np.square(err, out=work)))),
