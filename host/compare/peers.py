@@ -170,10 +170,13 @@ def inputs(log: Log, profile: Profile) -> Inputs:
 
 
 def _integrate(rate_dps: np.ndarray, start: int, period_s: float) -> np.ndarray:
-    """Yaw [deg, unwrapped]: 0 before ``start``, then the running sum of T * rate."""
+    """Yaw [deg, unwrapped]: 0 before ``start``, then the running sum of T * rate (summed
+    and scaled in the yaw's own array: np.cumsum(rate) * T, the same values)."""
     yaw = np.zeros(len(rate_dps))
     if start < len(rate_dps):
-        yaw[start:] = np.cumsum(rate_dps[start:]) * period_s
+        part = yaw[start:]
+        np.cumsum(rate_dps[start:], out=part)
+        np.multiply(part, period_s, out=part)
     return yaw
 
 
@@ -340,13 +343,28 @@ class KalmanNoise:
             raise ValueError(f"observe_hold_s = {self.observe_hold_s!r}: must be >= 0 and finite")
 
 
+ENVELOPE_CHUNK = 1 << 16      # samples of motion_envelope's work at a time
+
+
 def motion_envelope(rate_a_dps: np.ndarray, rate_b_dps: np.ndarray, hold_samples: int
                     ) -> np.ndarray:
-    """max(|a|, |b|) over samples i - hold_samples .. i, at every sample i [deg/s]."""
-    env = np.maximum(np.abs(rate_a_dps), np.abs(rate_b_dps))
-    out = env.copy()
-    for lag in range(1, min(hold_samples, len(env) - 1) + 1):
-        np.maximum(out[lag:], env[:-lag], out=out[lag:])
+    """max(|a|, |b|) over samples i - hold_samples .. i, at every sample i [deg/s].
+    A chunk of samples at a time (with the hold_samples before it): a maximum is exact, so
+    the values are those of the whole arrays at once, without two more of them."""
+    a, b = np.asarray(rate_a_dps), np.asarray(rate_b_dps)
+    n = len(a)
+    lags = max(0, min(hold_samples, n - 1))
+    out = np.empty(n, dtype=np.result_type(np.abs(a[:0]), np.abs(b[:0])))
+    for start in range(0, n, ENVELOPE_CHUNK):
+        stop = min(n, start + ENVELOPE_CHUNK)
+        first = max(0, start - lags)
+        env = np.maximum(np.abs(a[first:stop]), np.abs(b[first:stop]))   # env[i - first]
+        out[start:stop] = env[start - first:]
+        for lag in range(1, lags + 1):
+            lo = max(start, lag)                 # the samples with one `lag` before them
+            if lo < stop:
+                np.maximum(out[lo:stop], env[lo - lag - first:stop - lag - first],
+                           out=out[lo:stop])
     return out
 
 
@@ -397,14 +415,22 @@ def kalman_gyro_encoder(log: Log, profile: Profile,
     del envelope
 
     p11_0 = noise.initial_bias_sd ** 2
-    out = compiled(lambda nat: nat.kalman_loop(inp.rate_dps, inp.enc_rate_dps, meas_var, start,
-                                               T, q_yaw, q_bias, p11_0))
-    if out is None:
-        out = _kalman_loop(inp.rate_dps, inp.enc_rate_dps, meas_var, start, T, q_yaw, q_bias,
-                           p11_0)
-    yaw, drift, var = out
+    yaw, drift, var = _kalman_run(inp.rate_dps, inp.enc_rate_dps, meas_var, start, T, q_yaw,
+                                  q_bias, p11_0)
+    del meas_var            # let go before the estimate's own arrays are made
     bias_sd = np.sqrt(var, out=var)
     return _estimate("kalman", yaw, drift, inp, bias_sd_dps=bias_sd)
+
+
+def _kalman_run(u_dps: np.ndarray, z_dps: np.ndarray, meas_var: np.ndarray, start: int,
+                T: float, q_yaw: float, q_bias: float, p11_0: float
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """_kalman_loop, compiled when it can be."""
+    out = compiled(lambda nat: nat.kalman_loop(u_dps, z_dps, meas_var, start, T, q_yaw,
+                                               q_bias, p11_0))
+    if out is None:
+        out = _kalman_loop(u_dps, z_dps, meas_var, start, T, q_yaw, q_bias, p11_0)
+    return out
 
 
 def _kalman_loop(u_dps: np.ndarray, z_dps: np.ndarray, meas_var: np.ndarray, start: int,
