@@ -219,10 +219,27 @@ def _unwrapped(yaw_deg: np.ndarray) -> np.ndarray:
     return out
 
 
-def _dead_reckon(distance_m: np.ndarray, yaw_deg: np.ndarray,
+def _increments(counts: np.ndarray, start: int, stop: int) -> np.ndarray:
+    """np.diff(counts, prepend=counts[:1])[start:stop] (Log.increments) without the rest."""
+    if not start:
+        return np.diff(counts[:stop], prepend=counts[:1])
+    return np.diff(counts[start - 1:stop])
+
+
+def _distance(log: Log, profile: Profile, start: int, stop: int) -> np.ndarray:
+    """trajectory.distance_per_sample_m(log, profile)[start:stop], the same values, made
+    for those samples only."""
+    enc = profile.encoders
+    ticks = 0.5 * (enc.left_sign * _increments(log.enc_left, start, stop)
+                   + enc.right_sign * _increments(log.enc_right, start, stop))
+    return ticks * profile.tick_length_m
+
+
+def _dead_reckon(log: Log, profile: Profile, yaw_deg: np.ndarray,
                  start: tuple[float, float]) -> trajectory.Path2D:
-    """trajectory.dead_reckon(distance_m, yaw_deg, start), the same values, a chunk at a
-    time (its unwrap, headings and products are not made for the whole length)."""
+    """trajectory.dead_reckon(trajectory.distance_per_sample_m(log, profile), yaw_deg,
+    start), the same values, a chunk at a time (the distance, the unwrap, the headings and
+    the products are not made for the whole length)."""
     n = len(yaw_deg)
     x_m, y_m = np.empty(n), np.empty(n)
     pos = 0
@@ -232,7 +249,7 @@ def _dead_reckon(distance_m: np.ndarray, yaw_deg: np.ndarray,
         k = len(yaw)
         heading = np.concatenate([yaw[:1], 0.5 * (yaw[1:] + yaw[:-1])]) if before is None \
             else 0.5 * (yaw + np.concatenate((before, yaw[:-1])))
-        distance = distance_m[pos:pos + k]
+        distance = _distance(log, profile, pos, pos + k)
         for j, (trig, out) in enumerate(((np.cos, x_m), (np.sin, y_m))):
             travel = distance * trig(heading)
             sums = travel.cumsum() if carried[j] is None else \
@@ -289,18 +306,23 @@ def _draw(ax: Axes, line: Line | None, **style: Any) -> None:
 
 class Context:
     """What every method's sketch is measured against, made once per log: the zoom
-    window, the encoder distance per sample and the true path's start."""
+    window, whether there are paths (the encoders' distance steered by each yaw) and the
+    true path's start."""
 
     def __init__(self, log: Log, profile: Profile, zoom_s: float = ZOOM_S) -> None:
         t = log.t
         self.zoom_s = zoom_s
         self.zoom_from = int(np.searchsorted(t, t[-1] - zoom_s))
-        # a gyro-only log has no distance: no paths
-        self.distance = trajectory.distance_per_sample_m(log, profile) \
-            if log.has_encoders else None
-        has_truth = self.distance is not None and (
+        self.profile = profile
+        self.paths = log.has_encoders          # a gyro-only log has no distance: no paths
+        has_truth = self.paths and (
             log.yaw_true is not None or ("x_true" in log.extra and "y_true" in log.extra))
-        path = trajectory.true_path(log, profile) if has_truth else None
+        path = None
+        if has_truth:     # trajectory.true_path, the dead reckoning a chunk at a time
+            path = trajectory.Path2D(np.asarray(log.extra["x_true"], dtype=float),
+                                     np.asarray(log.extra["y_true"], dtype=float)) \
+                if "x_true" in log.extra and "y_true" in log.extra \
+                else _dead_reckon(log, profile, log.require_truth(), (0.0, 0.0))
         self.start = (float(path.x_m[0]), float(path.y_m[0])) if path is not None else (0.0, 0.0)
         self.truth: Sketch | None = None
         if log.yaw_true is not None:
@@ -330,8 +352,8 @@ def sketch(log: Log, context: Context, name: str, est: Estimate,
         out.rate = _line(t, est.extra["rate_dps"])
     if est.extra.get("bias_total_dps") is not None:
         out.bias = _line(t, est.extra["bias_total_dps"])
-    if context.distance is not None:
-        track = _dead_reckon(context.distance, est.yaw_deg, context.start)
+    if context.paths:
+        track = _dead_reckon(log, context.profile, est.yaw_deg, context.start)
         if context.truth is None or context.truth.path is None:   # no true path: the widest
             context.extent_m = max(context.extent_m, track.extent_m)
         out.path, out.path_x, out.path_y = (_line(track.x_m, track.y_m),
