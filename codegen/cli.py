@@ -120,6 +120,10 @@ def cmd_size(args: argparse.Namespace) -> int:
     prof = _profile(args)
     method = args.method or prof.filter.method
     for variant in ("fixed", "float"):
+        if variant == "float" and method == "gyro-odometry":
+            print(f"filter core (float, {method}): none (its float reference is "
+                  "host/spec/gyro_odometry.py, not C)")
+            continue
         try:
             size = core_size(prof, method, variant)
         except FirmwareError:

@@ -130,7 +130,7 @@ def odo_context(profile: Profile, has_temp: bool = True) -> dict[str, Any]:
     )
 
     z = odo_format(profile, has_temp)
-    p = fixed_params(profile, "raw")
+    p = fixed_params(profile, "gyro-odometry", has_temp, check_own_core=False)
     f = profile.filter
     return {
         "source": profile.source,

@@ -37,6 +37,8 @@ def core_size(profile: Profile, method: str | None = None, variant: str = "fixed
     if gcc is None:
         raise ToolMissingError(f"avr-gcc not found: {APT_HINT}")
     method = method or profile.filter.method
+    if method == "gyro-odometry" and variant == "fixed":
+        return odo_core_size(profile)          # its core is odo_filter.c with xfloat.c
     stem, state_type = (("yaw_filter", "yf_state_t") if variant == "fixed"
                         else ("yaw_filter_float", "yff_state_t"))
     with tempfile.TemporaryDirectory() as tmp:

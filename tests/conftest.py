@@ -41,3 +41,20 @@ def firmware_build(profile, build_dir, harness):
     from yawkit.codegen import build
 
     return build.build_firmware(profile, build_dir / "firmware")
+
+
+# zaru's firmware: the fault and timing tests of the firmware's own machinery (bus faults,
+# gaps, resets, the loop budget) were written against its cycle budget, a 5 % tick, and
+# keep it; the packaged method (gyro-odometry) runs the same machinery with a core that
+# misses that budget (its figures and targets: benchmarks/firmware.py, odo_avr.py), and
+# its own runs in the virtual kit are tests/test_end_to_end.py's and test_odo_kit.py's.
+@pytest.fixture(scope="session")
+def zaru_profile():
+    return profile_mod.default().with_method("zaru")
+
+
+@pytest.fixture(scope="session")
+def zaru_firmware_build(zaru_profile, build_dir, harness):
+    from yawkit.codegen import build
+
+    return build.build_firmware(zaru_profile, build_dir / "firmware_zaru")

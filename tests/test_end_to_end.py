@@ -157,12 +157,13 @@ def cleaning_run(firmware, harness, profile, cleaning):
     return r, decode(r.uart)
 
 
-def test_cleaning_run_link_is_clean(cleaning_run, cleaning):
+def test_cleaning_run_link_is_clean(cleaning_run, cleaning, profile):
     r, d = cleaning_run
     check_link(d, len(cleaning))
     check_ticks(r, len(cleaning))
     assert d.replies == []
-    assert r.measurements["uart_tx_bytes"] == len(cleaning) * frames.SAMPLE_FRAME_SIZE
+    assert r.measurements["uart_tx_bytes"] == len(cleaning) * frames.sample_frame_bytes(
+        profile.filter.method)
 
 
 def test_cleaning_run_carries_every_sample(cleaning_run, cleaning, start_up_frames, profile):
@@ -301,9 +302,11 @@ def test_replay_detects_what_it_must(cleaning_run, start_up_frames, profile):
 
 # --------------------------------------------------------------------------- (b) absent at boot
 
-def test_sensor_absent_at_boot(firmware, harness, profile, start_up_frames):
+def test_sensor_absent_at_boot(zaru_firmware_build, harness, zaru_profile, start_up_frames):
     """The MPU-6050 does not answer its address for the first 50 ticks (1 s): the kit
     keeps sending a frame every tick, finds the sensor, initialises it and calibrates."""
+    # the fault handling against zaru's 5 % tick budget (conftest.py, zaru_profile)
+    firmware, profile = zaru_firmware_build, zaru_profile
     log = simulate.simulate("cleaning", profile, duration_s=20, seed=4)
     absent = 50
     r = kit_run(firmware, harness, profile, log,
@@ -330,11 +333,13 @@ def test_sensor_absent_at_boot(firmware, harness, profile, start_up_frames):
 
 # --------------------------------------------------------------------------- (c) gone mid-run
 
-def test_sensor_gone_mid_run(firmware, harness, profile, start_up_frames):
+def test_sensor_gone_mid_run(zaru_firmware_build, harness, zaru_profile, start_up_frames):
     """The sensor loses power for 50 ticks (1 s) while driving, and later the bus fails for
     two ticks without the sensor losing its state (it is checked, not re-initialised; its
     FIFO, which holds the glitched periods' samples too, gives the tick after the glitch
     a step over all three periods)."""
+    # the fault handling against zaru's 5 % tick budget (conftest.py, zaru_profile)
+    firmware, profile = zaru_firmware_build, zaru_profile
     log = simulate.simulate("cleaning", profile, duration_s=40, seed=5)
     out_lo, out_hi = 1000, 1050          # power lost: re-initialised when it answers again
     glitch_lo, glitch_hi = 1500, 1502    # bus only: the next read works
@@ -519,7 +524,7 @@ def test_reset_yaw_and_recalibrate_replay_with_the_commands(command_run, profile
 
 # --------------------------------------------------------------------------- (f) loop time
 
-def test_worst_case_loop_time(cleaning_run, command_run, record_property):
+def test_worst_case_loop_time(cleaning_run, command_run, profile, record_property):
     """The harness's busy time per tick (PB0 high), worst over a plain run and one with a
     ping (the 62-byte reply is encoded in its tick; since the FIFO read the longest tick
     can also be one with the once-a-second configuration check)."""
@@ -533,7 +538,10 @@ def test_worst_case_loop_time(cleaning_run, command_run, record_property):
           f"simavr leaves out ~2500 cycles of TWI transfer at 400 kHz")
     ping_tick = int(np.argmax(with_ping.ticks["busy_cycles"]))
     assert with_ping.ticks["busy_cycles"][ping_tick] > np.median(plain.ticks["busy_cycles"])
-    assert worst < LOOP_BUDGET_CYCLES
+    # within what the loop budget takes for the tick (codegen/loop_budget.py: the rest of
+    # the tick and the method's worst step), which the profile check relies on; the 5 %
+    # budget is zaru's (tests/test_gap_span.py), the targets benchmarks/firmware.py's
+    assert worst < lb.TICK_REST_CYCLES + lb.FILTER_WORST_CYCLES[profile.filter.method]
     for r in (plain, with_ping):
         assert r.measurements["overruns"] == 0
         # The kit's RAM, stack included, must fit the ATmega328P's 2 KB; the project's

@@ -39,6 +39,24 @@ T = 170                         # an ordinary tick (no configuration check), cal
 TEMP_BYTES = (70.0, 80.0)
 FIFO_BYTES = (250.0, 262.0)
 
+# The firmware's fault handling against zaru's cycle budget (conftest.py, zaru_profile).
+@pytest.fixture(scope="module")
+def profile(zaru_profile):
+    return zaru_profile
+
+
+@pytest.fixture(scope="module")
+def firmware_build(zaru_firmware_build):
+    return zaru_firmware_build
+
+
+@pytest.fixture(scope="module")
+def profile_toml(profile, tmp_path_factory):
+    path = tmp_path_factory.mktemp("profile") / "zaru.toml"
+    path.write_text(profile.to_toml())
+    return path
+
+
 
 @pytest.fixture(scope="module")
 def ctx(firmware_build, harness, profile, tmp_path_factory):

@@ -28,6 +28,24 @@ from yawkit.host.spec.fixed import FixedFilter
 SPIN_DPS = 90.0
 GLITCH_AT = 300                  # the sample at which the glitch starts (in the spin)
 
+# The firmware's fault handling against zaru's cycle budget (conftest.py, zaru_profile).
+@pytest.fixture(scope="module")
+def profile(zaru_profile):
+    return zaru_profile
+
+
+@pytest.fixture(scope="module")
+def firmware_build(zaru_firmware_build):
+    return zaru_firmware_build
+
+
+@pytest.fixture(scope="module")
+def profile_toml(profile, tmp_path_factory):
+    path = tmp_path_factory.mktemp("profile") / "zaru.toml"
+    path.write_text(profile.to_toml())
+    return path
+
+
 
 def spin_log(profile, seconds=8.0, spin_from_s=4.0):
     """At rest (the start-up calibration), then a spin on the spot at SPIN_DPS: the gyro
@@ -92,7 +110,8 @@ def test_a_gap_the_tick_cannot_step_loses_its_samples_and_says_so(tmp_path, harn
     gap's samples: the frames stay NO_SAMPLE, the next step is a plain one, and the replay
     counts the periods whose rotation was lost."""
     from yawkit.host.spec import profile as prof
-    p = prof.load(None).replace(kit={"sample_hz": 160, "baud": 250_000})
+    p = prof.load(None).replace(kit={"sample_hz": 160, "baud": 250_000},
+                                filter={"method": "zaru"})
     assert lb.span_max(p) == 1
     elf = build_firmware(p, tmp_path / "fw").elf
     at = 3 * p.kit.sample_hz

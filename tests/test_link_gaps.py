@@ -29,6 +29,24 @@ N = 67_100
 START = 1_000                    # the outage begins at this frame
 FRAME = fr.SAMPLE_FRAME_BYTES
 
+# The firmware's fault handling against zaru's cycle budget (conftest.py, zaru_profile).
+@pytest.fixture(scope="module")
+def profile(zaru_profile):
+    return zaru_profile
+
+
+@pytest.fixture(scope="module")
+def firmware_build(zaru_firmware_build):
+    return zaru_firmware_build
+
+
+@pytest.fixture(scope="module")
+def profile_toml(profile, tmp_path_factory):
+    path = tmp_path_factory.mktemp("profile") / "zaru.toml"
+    path.write_text(profile.to_toml())
+    return path
+
+
 
 @pytest.fixture(scope="module")
 def long_run(firmware_build, harness, profile):

@@ -13,29 +13,49 @@ from yawkit.host.kit import frames
 from yawkit.host.spec import profile as prof
 
 
+def zaru_kit() -> prof.Profile:
+    """The packaged kit with zaru, the method these budgets were measured with: the
+    machinery is the method's worst step plus the rest of the tick (conftest.py,
+    zaru_profile); the packaged method's own budget is test_the_packaged_method_fits."""
+    return prof.default().with_method("zaru")
+
+
+def test_the_packaged_method_fits_the_period():
+    """gyro-odometry's tick fits its period, with less room than zaru's (its worst step;
+    the room targets are benchmarks/firmware.py's and odo_avr.py's), and frames of 33 bytes."""
+    packaged = prof.default()
+    assert packaged.filter.method == "gyro-odometry"
+    b = lb.loop_budget(packaged)
+    assert b.cpu_share < 1.0 and b.line_share < 0.5
+    assert b.filter_cycles == lb.FILTER_WORST_CYCLES["gyro-odometry"]
+    assert b.cpu_share > lb.loop_budget(zaru_kit()).cpu_share
+    assert b.frame_bytes == frames.sample_frame_bytes("gyro-odometry") == 33
+    assert lb.check_loop_budget(packaged).cpu_share <= 1.0
+
+
 def test_every_method_has_its_measured_worst_step():
     assert set(lb.FILTER_WORST_CYCLES) == set(prof.SPEC_METHODS)
     assert all(c > 0 for c in lb.FILTER_WORST_CYCLES.values())
 
 
 def test_the_default_kit_fits_with_room():
-    b = lb.loop_budget(prof.default())
+    b = lb.loop_budget(zaru_kit())
     assert b.cpu_share < 0.4 and b.line_share < 0.5
     # 1026 SCL periods at 400 kHz: the configuration check (4 reads), INT_STATUS .. TEMP_OUT,
     # FIFO_COUNT, the FIFO read of up to 31 samples (62 bytes, 588 periods) and the two
     # reads that prove it
     assert lb.TWI_TICK_BIT_TIMES == 438
-    assert lb.twi_tick_bit_times(prof.default()) == 1026 and b.twi_s == pytest.approx(0.002565)
+    assert lb.twi_tick_bit_times(zaru_kit()) == 1026 and b.twi_s == pytest.approx(0.002565)
     # the tick after a gap of 10 periods (KIT_SPAN_MAX) still fits
-    worst = lb.check_loop_budget(prof.default())
+    worst = lb.check_loop_budget(zaru_kit())
     assert worst.span == 10 and worst.cpu_share <= 1.0
     assert b.frame_bytes == frames.SAMPLE_FRAME_BYTES
 
 
 def test_the_tick_bytes_follow_the_frame_format(monkeypatch):
-    base = lb.loop_budget(prof.default())
+    base = lb.loop_budget(zaru_kit())
     monkeypatch.setattr(frames, "SAMPLE_FRAME_BYTES", frames.SAMPLE_FRAME_BYTES + 10)
-    longer = lb.loop_budget(prof.default())
+    longer = lb.loop_budget(zaru_kit())
     assert longer.frame_bytes == base.frame_bytes + 10
     assert longer.line_s == pytest.approx(base.line_s + 100 / base.baud)
     assert longer.isr_cycles == base.isr_cycles + 10 * lb.UART_ISR_CYCLES
@@ -45,7 +65,7 @@ def slow_i2c():
     # 100 Hz with a 50 kHz I2C clock: the sensor reads alone (the FIFO's 1 kHz samples
     # among them) outlast the 10 ms period (the line is fast enough: the firmware's own
     # checks passed it, and the build went on)
-    return prof.default().replace(kit={"sample_hz": 100, "baud": 250_000},
+    return zaru_kit().replace(kit={"sample_hz": 100, "baud": 250_000},
                                   gyro={"i2c_hz": 50_000})
 
 
@@ -66,7 +86,7 @@ def test_a_loop_the_chip_cannot_keep_up_with_is_refused_saying_by_how_much():
 
 def test_no_rate_fits_an_i2c_clock_too_slow_for_the_fifo():
     # the FIFO's 1 kHz samples alone take 18,000 SCL periods a second
-    p = prof.default().replace(kit={"sample_hz": 100, "baud": 250_000},
+    p = zaru_kit().replace(kit={"sample_hz": 100, "baud": 250_000},
                                gyro={"i2c_hz": 10_000})
     with pytest.raises(FirmwareConfigError, match=r"it fits with \[gyro\] i2c_hz >= 140043$"):
         lb.check_loop_budget(p)
@@ -89,7 +109,7 @@ def test_what_the_message_says_would_fit_does_and_no_less():
 
 
 def test_a_line_too_slow_for_one_frame_a_tick_is_refused():
-    p = prof.default().replace(kit={"sample_hz": 200, "baud": 19_200})
+    p = zaru_kit().replace(kit={"sample_hz": 200, "baud": 19_200})
     with pytest.raises(FirmwareConfigError, match=r"\[kit\] baud = 19200: the tick's 29-byte "
                                                   r"sample frame takes 15.104 ms on the line, "
                                                   r"10.104 ms \(202 %\) more than the 5.000 ms "
@@ -112,7 +132,8 @@ def test_build_refuses_before_compiling(tmp_path, monkeypatch):
                                      ["generate", "--firmware", "-o", "{out}"]])
 def test_codegen_refuses_such_a_profile_with_status_2(tmp_path, capsys, command):
     kit = tmp_path / "fast.toml"
-    kit.write_text("[kit]\nsample_hz = 100\nbaud = 250000\n[gyro]\ni2c_hz = 10000\n")
+    kit.write_text("[kit]\nsample_hz = 100\nbaud = 250000\n[gyro]\ni2c_hz = 10000\n"
+                   "[filter]\nmethod = \"zaru\"\n")
     argv = [a.format(out=tmp_path / "out") for a in command] + ["--profile", str(kit)]
     assert codegen_cli.main(argv) == 2
     err = capsys.readouterr().err
@@ -131,7 +152,7 @@ def test_every_edge_that_interrupts_is_counted_per_mode():
     assert lb.encoder_edges_per_tick("x2", 100) == (100, 101)
     assert lb.encoder_edges_per_tick("single", 100) == (100, 0)
     for mode, (a, b) in (("x4", (50, 50)), ("x2", (100, 101)), ("single", (100, 0))):
-        p = prof.default().replace(encoders={"mode": mode})
+        p = zaru_kit().replace(encoders={"mode": mode})
         cost_a, cost_b = lb.ENCODER_EDGE_CYCLES[mode]
         assert lb.encoder_isr_cycles(p) == 2 * (a * cost_a + b * cost_b)
         assert lb.loop_budget(p).isr_cycles == (lb.TIMER_ISR_CYCLES + lb.encoder_isr_cycles(p)
@@ -140,7 +161,7 @@ def test_every_edge_that_interrupts_is_counted_per_mode():
     # second at 50 Hz (not the 10,000 counts)
     assert sum(lb.encoder_edges_per_tick("x2", 100)) * 2 == 402
     # a B pin alone on its port: its wheel's A ISR, at A's cost
-    apart = prof.default().replace(encoders={"left_b": "PB1", "right_b": "PC0"})
+    apart = zaru_kit().replace(encoders={"left_b": "PB1", "right_b": "PC0"})
     assert lb.encoder_edge_cycles(apart) == (lb.ENCODER_EDGE_CYCLES["x2"][0],) * 2
 
 
@@ -159,7 +180,7 @@ def bench_dir(tmp_path_factory):
 @pytest.mark.parametrize("mode", ["x4", "x2", "single"])
 def test_no_encoder_edge_costs_more_than_the_budget_counts(mode, layout, bench_dir):
     from yawkit.codegen.bench.isr import measure_isr_cycles
-    p = prof.default().replace(encoders={"mode": mode, **LAYOUTS[layout]})
+    p = zaru_kit().replace(encoders={"mode": mode, **LAYOUTS[layout]})
     measured = measure_isr_cycles(p, bench_dir)
     cost_a, cost_b = lb.encoder_edge_cycles(p)
     assert measured.edge_a + lb.ISR_RESPONSE_CYCLES <= cost_a, measured.describe()
@@ -171,7 +192,8 @@ def test_no_encoder_edge_costs_more_than_the_budget_counts(mode, layout, bench_d
 
 
 def fast_kit(hz):
-    return prof.load(None).replace(kit={"sample_hz": hz, "baud": 250_000})
+    return prof.load(None).replace(kit={"sample_hz": hz, "baud": 250_000},
+                                   filter={"method": "zaru"})
 
 
 def test_a_tick_the_encoder_interrupts_overrun_is_refused(monkeypatch):

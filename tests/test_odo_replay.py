@@ -28,6 +28,12 @@ BOOT = fr.KIT_BOOT | fr.KIT_NO_SAMPLE | fr.KIT_SENSOR_MISSING
 
 
 @pytest.fixture(scope="module")
+def zaru_profile(profile):
+    """A method without the sigma (the packaged profile's is gyro-odometry)."""
+    return profile.with_method("zaru")
+
+
+@pytest.fixture(scope="module")
 def odo_profile(profile):
     return profile.with_method("gyro-odometry")
 
@@ -143,30 +149,30 @@ def test_a_kept_boot_frame_compares_the_sigma(stream, odo_profile):
 
 
 def test_frames_without_the_sigma_the_method_has_are_an_error_naming_the_frame(
-        stream, odo_profile, profile):
+        stream, odo_profile, zaru_profile):
     plain = [dataclasses.replace(f, yaw_sd_q16=None) for f in stream]
     with pytest.raises(rp.ReplayError, match=r"^frame 0 \(seq 0\) has no sigma \(a 29-byte "
                        r"frame\), but gyro-odometry sends"):
         rp.replay(plain, odo_profile)
     with pytest.raises(rp.ReplayError, match=r"^frame 0 \(seq 0\) carries the heading's "
                        r"sigma \(a 33-byte frame\), but zaru has none"):
-        rp.replay(stream, profile)
+        rp.replay(stream, zaru_profile)
     mixed = stream[:700] + plain[700:]
     for frames in (mixed, rp.SampleFrames.from_frames(mixed)):
         with pytest.raises(rp.ReplayError, match=r"^frame 700 \(seq 700\) has no sigma"):
             rp.replay(frames, odo_profile)
     with pytest.raises(rp.ReplayError, match=r"^frame 9 \(seq 8\) carries"):
-        rp.replay(plain[:8] + [fr.ReplyFrame(fr.CMD_PING, "x")] + stream[8:20], profile)
+        rp.replay(plain[:8] + [fr.ReplyFrame(fr.CMD_PING, "x")] + stream[8:20], zaru_profile)
 
 
 def test_a_raw_recording_verifies_and_a_method_mismatch_is_an_input_error(
-        stream, odo_profile, profile, capsys):
+        stream, odo_profile, zaru_profile, capsys):
     data = b"".join(fr.encode_sample(f) for f in stream)
     v = kv.verify_recording(kv.recording_from_bytes(data, "odo.bin"), odo_profile)
     assert v.identical and not v.problems, v.result.summary()
     with pytest.raises(kv.VerifyInputError, match=r"^odo\.bin: frame 0 \(seq 0\) carries "
                        r"the heading's sigma"):
-        kv.verify_recording(kv.recording_from_bytes(data, "odo.bin"), profile)
+        kv.verify_recording(kv.recording_from_bytes(data, "odo.bin"), zaru_profile)
     bad = bytearray(data)
     at = 1234 * 33 + 4 + 23                             # frame 1234's sigma, CRC fixed
     bad[at] ^= 1

@@ -142,7 +142,10 @@ def test_generate_writes_the_build_files(capsys, profile_toml, tmp_path):
     out = tmp_path / "core"
     assert cli.main(["generate", "--profile", str(profile_toml), "-o", str(out)]) == 0
     printed = capsys.readouterr().out.split()
-    assert [Path(p).name for p in printed] == ["yaw_filter.h", "yaw_filter.c", *BUILD_FILES]
+    # the packaged method's core: gyro-odometry's yaw_filter.h/.c over odo_filter and xfloat
+    assert [Path(p).name for p in printed] == ["yaw_filter.h", "yaw_filter.c", "odo_filter.h",
+                                               "odo_filter.c", "xfloat.h", "xfloat.c",
+                                               *BUILD_FILES]
 
 
 def test_the_makefile_fragment_builds_the_library(cores, tmp_path):

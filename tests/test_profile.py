@@ -18,7 +18,7 @@ def test_default_profile_has_the_required_keys():
     assert p.sensitivity_lsb_per_dps == 131.0
     assert p.encoders.ticks_per_rev > 0 and p.encoders.wheel_diameter_m > 0
     assert p.encoders.wheelbase_m > 0
-    assert p.filter.method == "zaru"
+    assert p.filter.method == "gyro-odometry"
 
 
 def test_partial_profile_takes_defaults(tmp_path):

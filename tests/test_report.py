@@ -283,16 +283,17 @@ def test_one_method_at_a_time_gives_the_same_table_and_lets_each_estimate_go(
 
 
 def test_the_header_lists_each_shown_methods_own_parameters(cleaning, profile, tmp_path):
-    assert profile.filter.method == "zaru"
+    assert profile.filter.method == "gyro-odometry"
     out = report.write_report(cleaning, profile, evaluate.run_methods(cleaning, profile,
-                                                                      ("zaru", "hdr")),
+                                                                      ("gyro-odometry", "hdr")),
                               tmp_path)
     header = out["report"].read_text().split("## Quantitative")[0]
     assert "theta" not in header.splitlines()[2]          # the Log/Profile line
-    assert "the kit's method: `zaru`" in header
+    assert "the kit's method: `gyro-odometry`" in header
     f = profile.filter
-    assert "`zaru` at the profile's" in header
-    assert f"zaru_block_samples {f.zaru_block_samples}" in header
+    assert "`gyro-odometry` at the profile's" in header
+    assert f"odo_halt_samples {f.odo_halt_samples}" in header
     assert "augmented" not in header                       # not shown, not listed
-    zaru_part = header.split("`zaru`")[1].split(";")[0]
-    assert "theta_dps" not in zaru_part and "i_c_dps" not in zaru_part
+    own_part = header.split("`gyro-odometry`")[1].split(";")[0]
+    assert "theta_dps" not in own_part and "i_c_dps" not in own_part
+    assert "zaru_" not in own_part

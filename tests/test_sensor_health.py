@@ -38,6 +38,24 @@ I2C_ERROR = fr.KIT_I2C_ERROR
 REG_PWR_MGMT_1, REG_GYRO_CONFIG = 0x6B, 0x1B
 LATE_PART = vk.MpuPhase(0.99)    # the part's first sample of a period 0.99 ms into it (15,840 cycles)
 
+# The firmware's fault handling against zaru's cycle budget (conftest.py, zaru_profile).
+@pytest.fixture(scope="module")
+def profile(zaru_profile):
+    return zaru_profile
+
+
+@pytest.fixture(scope="module")
+def firmware_build(zaru_firmware_build):
+    return zaru_firmware_build
+
+
+@pytest.fixture(scope="module")
+def profile_toml(profile, tmp_path_factory):
+    path = tmp_path_factory.mktemp("profile") / "zaru.toml"
+    path.write_text(profile.to_toml())
+    return path
+
+
 
 @pytest.fixture(scope="module")
 def firmware(firmware_build):

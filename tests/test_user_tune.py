@@ -83,12 +83,12 @@ def test_the_tuned_closure_error_is_no_worse_and_the_profile_names_the_new_value
     assert text.startswith(user_tune.TUNED_MARK)
     assert "# my robot" in text                       # the given profile's text, kept
     tuned = profile_mod.load(out)
-    assert tuned.filter.method == "zaru"
+    assert tuned.filter.method == "gyro-odometry"
     changed = [line for line in captured.out.splitlines() if line.startswith("changed")]
     assert changed, captured.out
     data = tomllib.loads(text)["filter"]
     start = profile_mod.default().to_dict()["filter"]
-    moved = {k for k in GRIDS["zaru"] if data[k] != start[k]}
+    moved = {k for k in GRIDS["gyro-odometry"] if data[k] != start[k]}
     assert moved and all(k in changed[0] for k in moved)
     assert all(getattr(tuned.filter, k) == data[k] for k in moved)
 
@@ -120,10 +120,10 @@ def test_tuned_values_land_in_the_profile_text_with_its_comments():
     assert line.index("#") == old.index("#") and line.split("#")[1] == old.split("#")[1]
     # a key the file has no line for goes at the end of [filter]; a second tuning's
     # header replaces the first's
-    again = user_tune.tune_profile_text(new, {"odo_slip_frac": 0.003},
+    again = user_tune.tune_profile_text(new, {"odo_scrub_frac": 0.003},
                                         f"{user_tune.TUNED_MARK} (again)")
     assert again.count(user_tune.TUNED_MARK) == 1
-    assert tomllib.loads(again)["filter"]["odo_slip_frac"] == 0.003
+    assert tomllib.loads(again)["filter"]["odo_scrub_frac"] == 0.003
     assert len(again.splitlines()) == len(new.splitlines()) + 1
 
 
@@ -161,7 +161,7 @@ def test_other_bad_inputs_say_what_and_where(user_runs: Path,
     assert _tune(user_runs, "--method", "fusion", "-o", str(user_runs / "f.toml")) == BAD_INPUT
     assert "fusion is not a [filter] method the kit runs" in capsys.readouterr().err
     assert _tune(user_runs, "--params", "no_such_key") == BAD_INPUT
-    assert "zaru has no tuning grid for no_such_key" in capsys.readouterr().err
+    assert "gyro-odometry has no tuning grid for no_such_key" in capsys.readouterr().err
     missing = user_runs / "missing_runs.toml"
     missing.write_text('[[run]]\nlog = "gone.csv"\nfinal_yaw = 0\n\n'
                        '[[run]]\nlog = "run1.csv"\nfinal_yaw = 0\n')
@@ -201,7 +201,7 @@ def test_the_command_refuses_to_write_a_one_run_gain(user_runs: Path, monkeypatc
 
     monkeypatch.setattr(user_tune, "guard", one_run)
     out = user_runs / "refused.toml"
-    assert _tune(user_runs, "--params", "zaru_halt_samples", "-o", str(out)) == FAILED
+    assert _tune(user_runs, "--params", "odo_halt_samples", "-o", str(out)) == FAILED
     assert not out.exists()
     assert "--accept-one-run" in capsys.readouterr().err
 

@@ -19,6 +19,13 @@ N = 3000
 
 
 @pytest.fixture(scope="module")
+def profile(profile):
+    """The replay machinery at scale on zaru's frames (the packaged method, gyro-odometry,
+    replays through the same code: tests/test_odo_replay.py, native and Python)."""
+    return profile.with_method("zaru")
+
+
+@pytest.fixture(scope="module")
 def stream(profile) -> list[fr.SampleFrame]:
     """A kit's sample frames: BOOT, then every sample through the Python model, a
     NO_SAMPLE frame (I2C error) every 500 frames, a reset-yaw flagged at frame 1700."""

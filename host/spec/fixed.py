@@ -89,7 +89,8 @@ class FixedFilter:
     """Integer yaw filter for one profile; step() takes one sample, run() a whole log.
 
     FixedFilter(profile, "zaru") (or a profile whose method is zaru) gives the ZARU model,
-    host/spec/zaru_fixed.ZaruFixedFilter, behind the same interface. has_temp: for zaru
+    host/spec/zaru_fixed.ZaruFixedFilter, behind the same interface; gyro-odometry's is
+    host/spec/gyro_odometry_fixed.GyroOdometryFixedFilter (a ValueError here). has_temp: for zaru
     only, whether the input carries the die temperature (zaru_regressor = "auto")."""
 
     def __new__(cls, profile: Profile | None = None, method: str | None = None,
@@ -102,6 +103,10 @@ class FixedFilter:
         return super().__new__(cls)
 
     def __init__(self, profile: Profile, method: str | None = None, has_temp: bool = True):
+        if (method or profile.filter.method) == "gyro-odometry":
+            raise ValueError("gyro-odometry has its own model and outputs (the heading's "
+                             "sigma): host/spec/gyro_odometry_fixed.GyroOdometryFixedFilter "
+                             "(host/kit/replay.fixed_model picks the model by method)")
         self.params = fixed_params(profile, method, has_temp)
         self.reset()
 

@@ -284,14 +284,16 @@ OWN_CORE_METHODS = ("zaru", "gyro-odometry")   # methods with a core of their ow
 
 
 def fixed_params(profile: Profile, method: str | None = None,
-                 has_temp: bool = True) -> FixedParams:
+                 has_temp: bool = True, check_own_core: bool = True) -> FixedParams:
     """All fixed-point constants for a profile; FixedFormatError if one does not fit.
-    has_temp: for zaru, whether the input carries the temperature (zaru_format)."""
+    has_temp: for zaru, whether the input carries the temperature (zaru_format).
+    check_own_core: for gyro-odometry, check its own formats too (odo_format, which asks
+    for the shared constants without it)."""
     method = method or profile.filter.method
     zaru = zaru_format(profile, has_temp) if method == "zaru" else None
     # ZARU and gyro-odometry have no I-controller and no temperature slope of their own
     own_core = method in OWN_CORE_METHODS
-    if method == "gyro-odometry":
+    if method == "gyro-odometry" and check_own_core:
         odo_format(profile, has_temp)           # its constants must fit too
     f = profile.filter
     sens = profile.sensitivity_lsb_per_dps
@@ -442,7 +444,7 @@ def odo_format(profile: Profile, has_temp: bool = True) -> OdoFormat:
         "p_d0": p0[0], "p_b0": p0[1], "p_k0": p0[2], "p_s0": p0[3], "p_m0": p0[5],
         "noise0": ref.noise_var, "nis0": ref.nis_ema,
     }
-    params = fixed_params(profile, "raw")
+    params = fixed_params(profile, "gyro-odometry", has_temp, check_own_core=False)
     return OdoFormat(
         use_temp=ref.use_temp, block_log2=n.bit_length() - 1,
         temp_lag_log2=f.odo_temp_lag_log2, settle=f.odo_settle_samples,

@@ -106,7 +106,7 @@ class EncoderConfig:
 
 @dataclass(frozen=True)
 class FilterConfig:
-    method: str = field(default="zaru", metadata=_spec(choices=SPEC_METHODS))
+    method: str = field(default="gyro-odometry", metadata=_spec(choices=SPEC_METHODS))
     # Start-up calibration: mean of the first calib_samples (a power of two: a shift on the AVR).
     calib_samples: int = field(default=128, metadata=_spec(16, 4096, unit="samples"))
     # HDR binary I-controller.
@@ -165,7 +165,9 @@ class FilterConfig:
         0.0, 10.0, unit="deg/s", doc="weak update while STRAIGHT; 0: off"))
     # gyro-odometry (a project method, host/spec/gyro_odometry.py): the bias learned at
     # rest and, in motion, from the gyro minus the encoders through the encoders' errors
-    # (wheel mismatch, arc and spin scale) learned online; rest confirmed by the gyro.
+    # (wheel mismatch, arc and spin scale) learned online; rest confirmed by the gyro. The
+    # packaged default. Defaults of the tuned keys: what benchmarks/tune.py chose on the
+    # tuning seeds (host/compare/tuned.toml [gyro-odometry]).
     odo_regressor: str = field(default="auto", metadata=_spec(
         choices=("auto", "temp", "time"), doc="u: low-passed die temperature, or time"))
     odo_temp_lag_log2: int = field(default=11, metadata=_spec(
@@ -173,12 +175,12 @@ class FilterConfig:
     odo_block_samples: int = field(default=16, metadata=_spec(4, 64, unit="samples"))
     odo_settle_samples: int = field(default=3, metadata=_spec(1, 1000, unit="samples"))
     odo_settle_spin_samples: int = field(default=50, metadata=_spec(1, 1000, unit="samples"))
-    odo_halt_samples: int = field(default=25, metadata=_spec(1, 1000, unit="samples"))
+    odo_halt_samples: int = field(default=10, metadata=_spec(1, 1000, unit="samples"))
     odo_noise_init_dps: float = field(default=0.05, metadata=_spec(
         0.001, 10.0, unit="deg/s", doc="gyro noise per sample before any block"))
     odo_noise_alpha_log2: int = field(default=4, metadata=_spec(0, 12, unit="log2 blocks"))
     odo_bias_init_sd_dps: float = field(default=0.5, metadata=_spec(0.001, 20.0, unit="deg/s"))
-    odo_bias_walk_dps_rts: float = field(default=0.003, metadata=_spec(
+    odo_bias_walk_dps_rts: float = field(default=0.0001, metadata=_spec(
         0.0, 0.1, unit="deg/s/sqrt(s)"))
     odo_slope_sd_dps_per_c: float = field(default=0.05, metadata=_spec(
         0.0, 1.0, unit="deg/s per degC", doc="prior of k, temperature regressor"))
@@ -186,15 +188,15 @@ class FilterConfig:
         0.0, 10.0, unit="deg/s per min", doc="prior of k, time regressor"))
     odo_slope_walk_per_rt_h: float = field(default=1.0, metadata=_spec(
         0.0, 100.0, unit="prior sd per sqrt(h)"))
-    odo_scale_sd: float = field(default=0.05, metadata=_spec(
+    odo_scale_sd: float = field(default=0.01, metadata=_spec(
         0.0, 0.5, doc="prior sd of the encoders' yaw scale errors (arc, spin)"))
     odo_scale_walk_per_rt_h: float = field(default=0.01, metadata=_spec(
         0.0, 1.0, unit="per sqrt(h)"))
-    odo_mismatch_sd_deg_per_m: float = field(default=2.0, metadata=_spec(
+    odo_mismatch_sd_deg_per_m: float = field(default=0.25, metadata=_spec(
         0.0, 50.0, unit="deg/m", doc="prior sd of the wheel mismatch's apparent yaw"))
     odo_mismatch_walk_deg_per_m_rt_h: float = field(default=0.1, metadata=_spec(
         0.0, 10.0, unit="deg/m per sqrt(h)"))
-    odo_slip_frac: float = field(default=0.01, metadata=_spec(
+    odo_slip_frac: float = field(default=0.03, metadata=_spec(
         0.0, 1.0, doc="sd of the arcs' unmodelled turn, per deg of encoder turn"))
     odo_scrub_frac: float = field(default=0.02, metadata=_spec(
         0.0, 1.0, doc="sd of the spins' unmodelled turn, per deg of encoder turn"))
@@ -207,14 +209,14 @@ class FilterConfig:
     odo_gate_sigma: float = field(default=4.0, metadata=_spec(1.0, 100.0, unit="sigma"))
     odo_rest_sigma: float = field(default=4.0, metadata=_spec(
         1.0, 100.0, unit="sigma", doc="a block without ticks beyond this is a rotation"))
-    odo_rotation_min_dps: float = field(default=0.1, metadata=_spec(
+    odo_rotation_min_dps: float = field(default=0.03, metadata=_spec(
         0.0, 100.0, unit="deg/s", doc="and beyond this mean rate (vibration is not turning)"))
     odo_quiet_blocks: int = field(default=3, metadata=_spec(
         1, 255, unit="blocks", doc="gyro-quiet blocks after a rotation before fusing"))
     odo_guard_alpha_log2: int = field(default=5, metadata=_spec(0, 12, unit="log2 blocks"))
     odo_soft_bias_sigmas: float = field(default=2.0, metadata=_spec(
         0.0, 10.0, unit="sigma", doc="the bias moves off the start-up value beyond this"))
-    odo_soft_heading_sigmas: float = field(default=1.0, metadata=_spec(
+    odo_soft_heading_sigmas: float = field(default=0.5, metadata=_spec(
         0.0, 10.0, unit="sigma", doc="the heading correction applies beyond this"))
     odo_sigma_scale: float = field(default=0.005, metadata=_spec(
         0.0, 0.1, doc="the output sigma's gyro scale term, per deg of net turn"))
