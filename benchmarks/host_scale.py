@@ -7,6 +7,7 @@ missed, naming it).
     python benchmarks/host_scale.py              # 300 s, 1 h, 6 h, 24 h: about 10 minutes
     python benchmarks/host_scale.py --quick      # a smoke run on 20 s and 60 s logs
     python benchmarks/host_scale.py --durations 300,3600 [--scenario rows] [--seed 2]
+    python benchmarks/host_scale.py --durations 86400 --tasks report   # a day's report alone
 
 Every measurement is one child process (the command as a user runs it, `python -m
 yawkit.host.cli ...`), started from a small launcher process (a child's ru_maxrss would
@@ -28,7 +29,11 @@ day's report cannot take the machine down; over the cap it fails and the table s
 It runs one method at a time (each estimate scored on every sample, kept only as its
 thinned curves, then let go: host/compare/report.py), and its peak is judged against the
 same 1 GB as the others (issue 19; it held every method's estimate at once before,
-3.2 GB at 24 h).
+3.2 GB at 24 h; then 1.12 GB, most of it the log as read and the whole-length temporaries
+of unwrapping and dead reckoning, now made a chunk at a time).
+
+--tasks runs only some of evaluate, report and verify (simulate always runs: it makes the
+log); the targets of those that ran are judged, and the exit status is 1 on a miss.
 """
 from __future__ import annotations
 
@@ -430,6 +435,15 @@ def peers_note(samples: int, runs: list[Run], inside: dict[float, dict]) -> str:
             f"without it evaluate would run at {rate(samples / rest)} samples/s")
 
 
+def _tasks(p: argparse.ArgumentParser, text: str) -> tuple[str, ...]:
+    """--tasks: simulate and the tasks named, in TASKS' order."""
+    named = {t.strip() for t in text.split(",") if t.strip()}
+    unknown = sorted(named - set(TASKS))
+    if unknown:
+        p.error(f"--tasks: unknown {', '.join(unknown)}; known: {', '.join(TASKS[1:])}")
+    return tuple(t for t in TASKS if t == "simulate" or t in named)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["--child-evaluate"]:
@@ -444,7 +458,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--report-limit-gb", type=float, default=8.0,
                    help="address-space cap of the report run (0: none)")
     p.add_argument("--work", help="folder for the logs (default: a temporary one)")
+    p.add_argument("--tasks", help="comma-separated tasks to measure besides simulate, of "
+                   + ", ".join(TASKS[1:]) + " (default: all)")
     args = p.parse_args(argv)
+    tasks = TASKS if not args.tasks else _tasks(p, args.tasks)
     if args.durations:
         durations = [float(x) for x in args.durations.split(",") if x.strip()]
     else:
@@ -455,9 +472,9 @@ def main(argv: list[str] | None = None) -> int:
         work.mkdir(parents=True, exist_ok=True)
         print(f"host_scale: {args.scenario}, seed {args.seed}, logs of "
               + ", ".join(duration_label(d) for d in durations)
-              + (" (quick: a smoke run, not the targets' 24 h)" if args.quick else ""),
-              flush=True)
-        runs, inside = run_all(durations, args.scenario, args.seed, work, limit,
+              + (" (quick: a smoke run, not the targets' 24 h)" if args.quick else "")
+              + ("" if tasks == TASKS else f"; tasks {', '.join(tasks)}"), flush=True)
+        runs, inside = run_all(durations, args.scenario, args.seed, work, limit, tasks,
                                log=lambda text: print(text, flush=True))
     print()
     print(table(runs))

@@ -59,6 +59,30 @@ def test_quick_run_prints_the_table_and_the_targets(tmp_path):
     assert not list(tmp_path.glob("*.csv")) and not list(tmp_path.glob("*.bin"))
 
 
+def test_tasks_measure_only_those_named(hs, tmp_path, capsys):
+    import argparse
+
+    p = argparse.ArgumentParser()
+    assert hs._tasks(p, "report") == ("simulate", "report")
+    assert hs._tasks(p, "verify, evaluate") == ("simulate", "evaluate", "verify")
+    with pytest.raises(SystemExit):
+        hs._tasks(p, "report,bogus")
+    assert "--tasks: unknown bogus" in capsys.readouterr().err
+    # a day's report alone is `--durations 86400 --tasks report`; here a smoke run
+    result = subprocess.run([sys.executable, str(BENCH), "--quick", "--durations", "8",
+                             "--tasks", "report", "--work", str(tmp_path)],
+                            capture_output=True, text=True, timeout=600)
+    out = result.stdout
+    assert "tasks simulate, report" in out
+    assert re.search(r"^report\s+8 s\s+\d+", out, re.M), out
+    assert not re.search(r"^(evaluate|verify)\s", out, re.M), out
+    verdicts = re.findall(r"^  \[(met|MISSED)\] (\w+) of the 8 s log: peak \d+ MB, target <= "
+                          r"1000 MB", out, re.M)
+    assert [task for _, task in verdicts] == ["simulate", "report"], out
+    missed = any(v == "MISSED" for v, _ in verdicts)
+    assert result.returncode == (1 if missed else 0), (result.returncode, out, result.stderr)
+
+
 def test_target_rules(hs):
     n = 4_320_000
     day = hs.DAY_S
