@@ -190,6 +190,8 @@ SAMPLE_DTYPE = np.dtype([("seq", "<u4"), ("kit_flags", "u1"), ("gyro_z", "<i2"),
                          ("temp", "<i2"), ("d_left", "<i2"), ("d_right", "<i2"),
                          ("yaw_bam", "<u4"), ("bias_q", "<i4"), ("manoeuvre", "u1"),
                          ("filter_flags", "u1")])
+# a method with the heading's sigma appends it (docs/formats.md)
+SAMPLE_SD_DTYPE = np.dtype(SAMPLE_DTYPE.descr + [("yaw_sd_q16", "<u4")])
 
 
 def _crc16(body: np.ndarray) -> np.ndarray:
@@ -208,10 +210,11 @@ def encode_samples(fields: dict[str, np.ndarray]) -> bytes:
     from yawkit.host.kit import frames as fr
 
     n = len(fields["seq"])
-    payload = np.zeros(n, dtype=SAMPLE_DTYPE)
-    for name in SAMPLE_DTYPE.names or ():
+    dtype = SAMPLE_SD_DTYPE if "yaw_sd_q16" in fields else SAMPLE_DTYPE
+    payload = np.zeros(n, dtype=dtype)
+    for name in dtype.names or ():
         payload[name] = fields[name]
-    size = SAMPLE_DTYPE.itemsize
+    size = dtype.itemsize
     body = np.empty((n, 2 + size), dtype=np.uint8)
     body[:, 0] = size
     body[:, 1] = fr.TYPE_SAMPLE
@@ -238,7 +241,16 @@ def synthesise_recording(log_path: Path, profile_path: Path, out: Path) -> int:
     n = len(log)
     d_left, d_right = log.increments()
     temp = log.temp if log.temp is not None else np.zeros(n, dtype=np.int64)
-    trace = build_native(prof).run_arrays(log.gyro_z, d_left, d_right, temp)
+    if prof.filter.method == "gyro-odometry":      # its own core, outputs with the sigma
+        from yawkit.codegen.native import build_odo
+        outs = build_odo(prof).run_arrays(log.gyro_z, d_left, d_right, temp)
+        outputs = {name: outs[name] for name in ("yaw_bam", "bias_q", "manoeuvre",
+                                                 "yaw_sd_q16")}
+        outputs["filter_flags"] = outs["flags"]
+    else:
+        trace = build_native(prof).run_arrays(log.gyro_z, d_left, d_right, temp)
+        outputs = {"yaw_bam": trace.yaw_bam, "bias_q": trace.bias_q,
+                   "manoeuvre": trace.manoeuvre, "filter_flags": trace.flags}
     # The first frame after a reset probes the sensor (no sample, zeros); then one stepped
     # frame per log sample.
     zero = np.zeros(1, dtype=np.int64)
@@ -246,18 +258,16 @@ def synthesise_recording(log_path: Path, profile_path: Path, out: Path) -> int:
               "kit_flags": np.concatenate([[fr.KIT_BOOT | fr.KIT_NO_SAMPLE
                                             | fr.KIT_SENSOR_MISSING], np.zeros(n, np.int64)])}
     for name, values in (("gyro_z", log.gyro_z), ("temp", temp), ("d_left", d_left),
-                         ("d_right", d_right), ("yaw_bam", trace.yaw_bam),
-                         ("bias_q", trace.bias_q), ("manoeuvre", trace.manoeuvre),
-                         ("filter_flags", trace.flags)):
+                         ("d_right", d_right), *outputs.items()):
         fields[name] = np.concatenate([zero, np.asarray(values, dtype=np.int64)])
     n += 1
     data = encode_samples(fields)
     # The frame encoder's bytes, on the first frames and a sample of the rest.
-    size = fr.SAMPLE_FRAME_SIZE
+    size = fr.sample_frame_bytes(prof.filter.method)
+    names = (SAMPLE_SD_DTYPE if "yaw_sd_q16" in fields else SAMPLE_DTYPE).names or ()
     rng = np.random.default_rng(0)
     for i in sorted(set(range(min(n, 200))) | set(rng.integers(0, n, 200).tolist())):
-        frame = fr.SampleFrame(**{name: int(fields[name][i]) for name in SAMPLE_DTYPE.names
-                                  or ()})
+        frame = fr.SampleFrame(**{name: int(fields[name][i]) for name in names})
         expected = fr.encode_frame(fr.TYPE_SAMPLE, frame.payload())
         if data[i * size:(i + 1) * size] != expected:
             raise AssertionError(f"frame {i}: the vectorised encoder differs from frames.py")

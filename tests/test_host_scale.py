@@ -113,8 +113,9 @@ def test_synthesised_recording_is_the_kits_frames_and_verifies(hs, tmp_path):
     rec = tmp_path / "run.bin"
     assert hs.synthesise_recording(csv, kit, rec) == len(stream) + 1
     data = rec.read_bytes()
-    assert len(data) == (len(stream) + 1) * fr.SAMPLE_FRAME_SIZE
+    assert len(data) == (len(stream) + 1) * fr.sample_frame_bytes(prof.filter.method)
     decoded = fr.decode_frames(data)
+    assert all(f.has_sd == fr.method_has_sd(prof.filter.method) for f in decoded)
     assert decoded[0].kit_flags == fr.KIT_BOOT | fr.KIT_NO_SAMPLE | fr.KIT_SENSOR_MISSING
     assert [f.seq for f in decoded] == list(range(len(stream) + 1))
     result = verify(rec, profile_mod.load(kit))
