@@ -22,8 +22,8 @@ from yawkit.codegen.firmware import profile_id
 from yawkit.codegen.generate import write_filter_sources
 from yawkit.host import __version__, exitcodes
 from yawkit.host.kit import frames as fr
-from yawkit.host.kit.motion import Motion
 from yawkit.host.kit import verify as kv
+from yawkit.host.kit.motion import Motion
 from yawkit.host.sim.simulate import simulate
 from yawkit.host.spec import manoeuvre as mv
 from yawkit.host.spec.fixed import FixedFilter

@@ -28,6 +28,24 @@ HZ = 50
 SPIN_LSB = 1965                  # 15 deg/s at the tests' +-250 deg/s
 SPIN_COUNTS = 4                  # per wheel and tick, opposite ways
 
+# The firmware's machinery against zaru's frames and cycle budget (conftest.py, zaru_profile).
+@pytest.fixture(scope="module")
+def profile(zaru_profile):
+    return zaru_profile
+
+
+@pytest.fixture(scope="module")
+def firmware_build(zaru_firmware_build):
+    return zaru_firmware_build
+
+
+@pytest.fixture(scope="module")
+def profile_toml(profile, tmp_path_factory):
+    path = tmp_path_factory.mktemp("profile") / "zaru.toml"
+    path.write_text(profile.to_toml())
+    return path
+
+
 
 def guard_log(n_s: float = 14.0, spin=(4.0, 10.0), jitter_from_s: float = 11.0):
     n = round(n_s * HZ)

@@ -25,6 +25,24 @@ from yawkit.host.spec.fixed import FixedFilter
 BOOT_ROWS = 13          # the kit's first ticks, while the MPU-6050 starts
 DROPOUT = 1000          # a bus error mid-run
 
+# The firmware's machinery against zaru's frames and cycle budget (conftest.py, zaru_profile).
+@pytest.fixture(scope="module")
+def profile(zaru_profile):
+    return zaru_profile
+
+
+@pytest.fixture(scope="module")
+def firmware_build(zaru_firmware_build):
+    return zaru_firmware_build
+
+
+@pytest.fixture(scope="module")
+def profile_toml(profile, tmp_path_factory):
+    path = tmp_path_factory.mktemp("profile") / "zaru.toml"
+    path.write_text(profile.to_toml())
+    return path
+
+
 
 def _run(argv: list[str]) -> tuple[int, str, str]:
     out, err = io.StringIO(), io.StringIO()

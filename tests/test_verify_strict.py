@@ -34,7 +34,9 @@ INPUTS = ("gyro_z", "temp", "d_left", "d_right")
 
 @pytest.fixture(scope="module")
 def short_profile(profile):
-    return profile.replace(filter={"calib_samples": 16})
+    # zaru's 29-byte frames: the byte counts below are theirs (the packaged method's
+    # 33-byte frames verify through the same code: tests/test_odo_replay.py)
+    return profile.replace(filter={"calib_samples": 16, "method": "zaru"})
 
 
 @pytest.fixture(scope="module")
