@@ -27,8 +27,11 @@ from yawkit.codegen.loop_budget import loop_budget  # noqa: E402
 from yawkit.host.spec import profile as profile_mod  # noqa: E402
 
 TICK_SHARE = 0.10
-FIRMWARE_REST_FLASH = 11_208 - 5_982    # the zaru image less its core [B]
-FIRMWARE_REST_RAM = 614 - 96            # ... its RAM with stack less the zaru state [B]
+# The firmware without a filter core: README's zaru image (benchmarks/firmware.py: 13,276 B
+# of flash, 628 B of RAM with its stack) less the zaru core as codegen/core_size.py reports
+# it (5,984 B of flash, a 96-byte state).
+FIRMWARE_REST_FLASH = 13_276 - 5_984    # the zaru image less its core [B]
+FIRMWARE_REST_RAM = 628 - 96            # ... its RAM with stack less the zaru state [B]
 FLASH_MAX = 16 * 1024
 RAM_MAX = 1024
 

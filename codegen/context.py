@@ -120,6 +120,9 @@ def odo_context(profile: Profile, has_temp: bool = True) -> dict[str, Any]:
     from yawkit.host.spec.fixed_format import (
         ODO_B_MAX,
         ODO_C48_MAX,
+        ODO_FLAG_STAGE,
+        ODO_MOVED,
+        ODO_REST,
         ODO_SD_FRAC_BITS,
         ODO_SD_MAX,
         ODO_STAGES,
@@ -128,6 +131,15 @@ def odo_context(profile: Profile, has_temp: bool = True) -> dict[str, Any]:
         YAW_FRAC_BITS,
         odo_format,
     )
+
+    def calls(tasks: tuple[str, ...]) -> list[str]:
+        """A stage's tasks as C calls: "name" -> of_t_name(s), "name:X" -> of_t_name(s,
+        OF_X)."""
+        out = []
+        for task in tasks:
+            name, _, row = task.partition(":")
+            out.append(f"of_t_{name}(s, OF_{row})" if row else f"of_t_{name}(s)")
+        return out
 
     z = odo_format(profile, has_temp)
     p = fixed_params(profile, "raw")
@@ -143,6 +155,10 @@ def odo_context(profile: Profile, has_temp: bool = True) -> dict[str, Any]:
         "n_states": gf.N_STATES,
         "p_size": gf.N_STATES * (gf.N_STATES + 1) // 2,
         "stages": ODO_STAGES,
+        "flag_stage": ODO_FLAG_STAGE,
+        # per stage (1..), the calls of a block with ticks and of one without
+        "moved_stages": [calls(t) for t in ODO_MOVED],
+        "rest_stages": [calls(t) for t in ODO_REST],
         "split_window": go.SPLIT_WINDOW,
         "flag_calibrating": mv.FLAG_CALIBRATING, "flag_enc_range": mv.FLAG_ENC_RANGE,
         "flag_fused": go.FLAG_FUSED, "flag_rejected": go.FLAG_REJECTED,

@@ -30,7 +30,7 @@ from yawkit.host.spec import gyro_odometry_fixed as gf
 from yawkit.host.spec import manoeuvre as mv
 from yawkit.host.spec import profile as profile_mod
 from yawkit.host.spec import xfloat as xf
-from yawkit.host.spec.fixed_format import ODO_STAGES
+from yawkit.host.spec.fixed_format import ODO_MOVED, ODO_REST, ODO_STAGES
 from yawkit.host.spec.xfloat import XF
 
 FAMILIES = tuple(name for name, sc in SCENARIOS.items() if sc.family)
@@ -56,6 +56,12 @@ VARIANTS = {
 _modules: dict = {}
 
 
+def stage_of(task: str) -> int:
+    """The stage (1..) that runs task (in a block with ticks, or else in one without)."""
+    return next(k + 1 for k, (moved, rest) in enumerate(zip(ODO_MOVED, ODO_REST))
+                if task in moved + rest)
+
+
 def variant_profile(name: str):
     sections, has_temp = VARIANTS[name]
     prof = profile_mod.default()
@@ -78,10 +84,12 @@ def _xf(v) -> tuple[int, int]:
 BLOCK_FIELDS = ("u_sum", "u_int_sum", "bused_sum", "escrow_q", "escrow_u", "g_sq", "g_sum",
                 "g_isum", "e_arc", "e_spin", "e_edge", "x_ticks", "last_diff", "n", "n_int",
                 "ticks", "all_settled", "escrow_n")
-WORK_XF = ("g_deg", "e_deg", "e_arc", "e_spin", "e_edge", "var_block", "d_incr", "hold_var")
-WORK_INT = ("release_u", "shift", "release_n", "release_prev_n", "learn", "fuse", "hold")
-STATE_XF = ("innov", "noise_var", "nis_ema", "b_used", "c_out", "p_cc_out", "pend_g",
-            "pend_var")
+WORK_XF = ("g_deg", "e_deg", "var_block", "d_incr", "hold_var", "inv_s", "nu")
+WORK_XF_ARRAYS = ("vd", "vc", "ph")
+WORK_INT = ("release_u", "shift", "release_n", "release_prev_n", "learn", "fuse", "hold",
+            "update")
+STATE_XF = ("innov", "noise_var", "nis_ema", "b_used", "c_out", "sd_var0", "pend_g",
+            "pend_var", "rest_xb", "rest_rvar", "rest_s0", "rest_kk", "rest_bk")
 STATE_INT = ("yaw48", "turn_q", "c_out48", "pend_u", "escrow_prev_q", "eps0_q", "b_used_q",
              "u", "u_ref", "quiet", "settle_needed", "split_i", "u_started", "quiet_blocks",
              "rotating", "guarded", "rock_left", "pending", "escrow_prev_n", "stage")
@@ -98,6 +106,7 @@ def c_state(nf: NativeOdoFilter) -> dict:
         b = getattr(s, blk)
         out[blk] = {name: int(getattr(b, name)) for name in BLOCK_FIELDS}
     out["work"] = {**{n: _xf(getattr(s.work, n)) for n in WORK_XF},
+                   **{n: [_xf(v) for v in getattr(s.work, n)] for n in WORK_XF_ARRAYS},
                    **{n: int(getattr(s.work, n)) for n in WORK_INT}}
     out["calib"] = (int(s.calib_sum), int(s.calib_count))
     ring = nf.ffi.typeof(s).item.fields
@@ -122,6 +131,7 @@ def model_state(m: gf.GyroOdometryFixedFilter) -> dict:
         b = getattr(m, blk)
         out[blk] = {name: int(getattr(b, name)) for name in BLOCK_FIELDS}
     out["work"] = {**{n: tuple(getattr(m.work, n)) for n in WORK_XF},
+                   **{n: [tuple(v) for v in getattr(m.work, n)] for n in WORK_XF_ARRAYS},
                    **{n: int(getattr(m.work, n)) for n in WORK_INT}}
     out["calib"] = (m.calib.total_lsb, m.calib.count)
     w = m.front.window
@@ -163,14 +173,29 @@ class Pair:
                           ("enc_range", mv.FLAG_ENC_RANGE)):
             count(name, out.flags & bit)
         count("unguarded_again", (before.guarded and not m.guarded))
-        count("release", before.stage == 4 and (before.work.release_n or
-                                                before.work.release_prev_n))
-        count("learn", before.stage == 4 and before.work.learn)
+        # the stages of before's block this step ran: its next one, or at a block's end
+        # (the next block's stage 1 ran: stage 2 is next) all those left over
+        ended = m.stage == 2
+        ran = set(range(before.stage, ODO_STAGES + 1) if ended else (before.stage,)) - {0}
+
+        def work(task: str):
+            """The work of the block whose task ran in this step, or None."""
+            if stage_of(task) in ran:
+                return before.work
+            return m.work if ended and stage_of(task) == 1 else None
+
+        w = work("v")
+        count("release", w is not None and (w.release_n or w.release_prev_n))
+        w = work("learn")
+        count("learn", w is not None and w.learn)
         count("rock", m.rock_left > 0)
-        count("held", m.pending and not before.pending)
-        count("recentred", before.stage == 5 and before.work.shift != 0)
-        count("backdated", before.stage == 5 and m.b_used_q != before.b_used_q)
-        count("two_stages", before.stage == ODO_STAGES and m.stage == 2)
+        w = work("fuse")
+        count("held", w is not None and w.hold)
+        w = work("recentre")
+        count("recentred", w is not None and w.shift != 0)
+        count("backdated", work("soft") is not None and m.b_used_q != before.b_used_q)
+        # stages left over at a block's end, run before the next block's first
+        count("two_stages", ended and before.stage != 0)
 
     def step(self, g: int, d_left: int = 0, d_right: int = 0, temp: int = 0) -> gf.OdoStep:
         before = copy.deepcopy(self.model)
@@ -248,7 +273,7 @@ def scenario(pair: Pair, rng, temp0: int = -3000) -> None:
     rest(z.halt + 10 * n, 21)
     # A model that does not fit: the gyro off the encoders by 2.5-3.5 sigma of the
     # block's innovation (read from the model), of random sign: the guard; then a model that
-    # fits: the guard off again.
+    # fits, with a stop now and then: the guard off again.
     period = pair.prof.tick_period_s
     for k in range(200):
         sigma = math.sqrt(xf.to_float(pair.model.p[gf.pidx(go.D, go.D)])
@@ -257,7 +282,9 @@ def scenario(pair: Pair, rng, temp0: int = -3000) -> None:
         drive(n, 21 + off * sens, (3, 3), sd=1.0)
         if pair.model.guarded:
             break
-    for _ in range(400):
+    for k in range(400):
+        if k % 40 == 39:            # a stop now and then: its rest blocks correct the bias
+            rest(z.halt + 4 * n, 21, sd=1.0)      # that the consider updates leave alone
         drive(n, 21, (3, 3), sd=1.0)
         if not pair.model.guarded:
             break
@@ -311,7 +338,7 @@ def test_commands_at_every_stage(command):
         branch.check_state_each_step = True
         branch.command(command)
         scenario(branch, np.random.default_rng(10 + stage))
-    assert seen == {0, 2, 3, 4, 5}
+    assert seen == {0, *range(2, ODO_STAGES + 1)}
 
 
 # ----------------------------------------------------------------- family runs

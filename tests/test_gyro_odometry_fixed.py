@@ -4,10 +4,11 @@ flags identical up to the documented stage delay, the commands.
 
 The fixed model spreads a block's end over ODO_STAGES ticks (its docstring): the bias in
 use, the heading correction and the covariance's share of the sd take effect
-LAG = ODO_STAGES - 1 samples after the float's, FLAG_FUSED, FLAG_REJECTED and
-FLAG_GUARDED FLAG_LAG = 2 samples after. The tests compare the fixed model with the float
-*delayed by exactly that*: the float is stepped in lockstep and its internal c_out, P_cc
-and net turn are recorded, so every sample is compared, the stage windows included.
+LAG = ODO_SOFT_STAGE - 1 samples after the float's, FLAG_FUSED, FLAG_REJECTED and
+FLAG_GUARDED FLAG_LAG = ODO_FLAG_STAGE - 1 samples after. The tests compare the fixed
+model with the float *delayed by exactly that*: the float is stepped in lockstep and its
+internal c_out, P_cc and net turn are recorded, so every sample is compared, the stage
+windows included.
 
 Bounds (measured on 300 s runs of every family, seeds 1 and 2, with and without the
 temperature; their reasons):
@@ -36,11 +37,11 @@ from yawkit.host.spec import gyro_odometry_fixed as gf
 from yawkit.host.spec import manoeuvre as mv
 from yawkit.host.spec import profile as profile_mod
 from yawkit.host.spec import xfloat as xf
-from yawkit.host.spec.fixed_format import ODO_STAGES
+from yawkit.host.spec.fixed_format import ODO_FLAG_STAGE, ODO_SOFT_STAGE, ODO_STAGES
 
 FAMILIES = tuple(name for name, sc in SCENARIOS.items() if sc.family)
-LAG = ODO_STAGES - 1
-FLAG_LAG = 2                       # stage 3: the update (fused, rejected, the guard)
+LAG = ODO_SOFT_STAGE - 1
+FLAG_LAG = ODO_FLAG_STAGE - 1      # the update's stage (fused, rejected, the guard)
 YAW_BOUND_DEG = 0.02
 LONG_YAW_BOUND_DEG = 0.2
 BIAS_BOUND_DPS = 1e-5
@@ -226,9 +227,10 @@ def test_commands_at_every_stage(family_logs, command):
     same sample; reset_yaw leaves a yaw of 0, recalibrate restarts the calibration."""
     log, d_left, d_right = family_logs["carried"]
     prof = log.profile
-    n = 6000
     probe = gf.GyroOdometryFixedFilter(prof, True)
     points = _phase_points(probe, 2000, ODO_STAGES + 1)
+    n = points[-1] + 1000
+    assert n <= len(log.gyro_z)
     commands = dict.fromkeys(points, command)
     fix, out, rec, rec_flags, command_at = lockstep(prof, True, log.gyro_z[:n], d_left[:n],
                                                     d_right[:n], log.temp[:n], commands)
@@ -257,7 +259,7 @@ def test_recalibrate_forgets_everything_learned(family_logs):
     fresh = gf.GyroOdometryFixedFilter(prof, True)
     fix.recalibrate()
     assert fix.stage == 0
-    for name in ("x", "p", "noise_var", "nis_ema", "b_used_q", "c_out48", "p_cc_out",
+    for name in ("x", "p", "noise_var", "nis_ema", "b_used_q", "c_out48", "sd_var0",
                  "pending", "rotating", "guarded", "quiet_blocks", "yaw48", "turn_q",
                  "acc", "done", "u_started"):
         assert getattr(fix, name) == getattr(fresh, name), name
@@ -281,7 +283,7 @@ def test_reset_yaw_mid_stage_drops_the_pending_heading_error(family_logs):
         k += 1
         assert fix.x[go.C] == xf.ZERO
         assert all(fix.p[gf.pidx(go.C, j)] == xf.ZERO for j in range(gf.N_STATES))
-    assert fix.c_out48 == 0 and fix.p_cc_out == xf.ZERO
+    assert fix.c_out48 == 0 and fix.sd_var0 == fix.k["floor2"]
 
 
 # ------------------------------------------------------------------ extremes

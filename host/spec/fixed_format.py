@@ -366,7 +366,40 @@ ODO_C48_MAX = 1 << 62             # |c_out| clamp [2^48 per turn]
 ODO_SD_MAX = (1 << 32) - 1        # yaw_sd clamp [deg / 2^16] (65536 deg)
 ODO_SD_FRAC_BITS = 16
 ODO_U_FRAC_BITS = ZARU_U_FRAC_BITS    # the low-passed temperature [LSB / 2^15]
-ODO_STAGES = 5                    # a block's Kalman work, one stage a tick
+# A block's end, one stage a tick from the block's last sample on (the fixed model runs
+# these tasks, host/spec/gyro_odometry_fixed.py, whose docstring says what each does; the C
+# template places the same calls): per stage the tasks of a block with ticks (ODO_MOVED)
+# and of one without (ODO_REST); "task:X" works on row X of P (a state's letter). Both
+# lists have ODO_STAGES stages: the update's flags (FUSED, REJECTED) and the guard change
+# at ODO_FLAG_STAGE, the bias in use and the heading correction at ODO_SOFT_STAGE (what
+# they depend on first, the rest of P's update after). A block of fewer samples than
+# stages runs the stages left over at the next block's end.
+ODO_MOVED = (
+    ("decide", "terms", "v", "xd"),
+    ("xc", "drow:D", "drow:B", "drow:K", "drow:SA"),
+    ("drow:SS", "drow:M", "drow:C", "drow:D", "crow:C", "crow:D", "qd"),
+    ("crow:B", "crow:K", "crow:C", "qw", "gate"),
+    ("rank1c:B", "rank1c:K", "rank1:C", "recentre", "soft"),
+    ("crow:SA", "crow:SS", "crow:M", "rank1r:B", "rank1r:K"),
+    ("rank1:SA", "rank1:SS", "rank1:M"),
+    ("rank1:D", "recrest", "recd"),
+    ("var", "learn", "prep"),
+)
+ODO_REST = (
+    ("decide", "terms", "v", "xd"),
+    ("xc", "crow:C", "crow:B", "crow:K", "crow:C", "qw"),
+    ("rebase",),
+    ("fuse",),
+    ("rank1c:B", "rank1c:K", "rank1:C", "recentre", "soft"),
+    ("crow:SA", "crow:SS", "crow:M", "rank1r:B", "rank1r:K"),
+    ("rank1:SA", "rank1:SS", "rank1:M"),
+    ("rank1:D", "recrest", "recd"),
+    ("var", "learn", "prep"),
+)
+ODO_STAGES = len(ODO_MOVED)       # 9
+ODO_FLAG_STAGE = 4                # the stage of "gate" and "fuse"
+ODO_SOFT_STAGE = 5                # the stage of "soft"
+ODO_ROWS = "D B K SA SS M C".split()   # the state letters, in the state's order
 
 
 @dataclass(frozen=True)
@@ -426,8 +459,11 @@ def odo_format(profile: Profile, has_temp: bool = True) -> OdoFormat:
         "u_unit": u_unit,
         "tick_deg": ref.tick_deg, "half_tick_m": ref.half_tick_m, "r_quant": ref.r_quant,
         "q_b": ref.q[B], "q_k": ref.q[K], "q_s": ref.q[SA], "q_m": ref.q[M],
-        "slip2": f.odo_slip_frac ** 2, "scrub2": f.odo_scrub_frac ** 2,
-        "edge2": f.odo_edge_frac ** 2, "rock2": f.odo_rock_deg ** 2,
+        # the process noise of D's arc, spin and edge parts per tick^2 of each
+        "slip2": (f.odo_slip_frac * ref.tick_deg) ** 2,
+        "scrub2": (f.odo_scrub_frac * ref.tick_deg) ** 2,
+        "edge2": (f.odo_edge_frac * ref.tick_deg) ** 2, "rock2": f.odo_rock_deg ** 2,
+        "nt_sq": (n * t) ** 2, "two_nt": 2.0 * n * t,
         "skew2": (f.odo_skew_samples * ref.tick_deg) ** 2,
         "gate2": f.odo_gate_sigma ** 2, "rest2": f.odo_rest_sigma ** 2,
         "rot_min": f.odo_rotation_min_dps * n * t, "smooth": SMOOTH_RATE_DPS * n * t,
