@@ -82,6 +82,10 @@ GUARD_ON, GUARD_OFF = 3.0, 1.5   # the innovation guard's hysteresis (NIS EMA)
 NIS_CLIP = 16.0
 ROCK_BLOCKS = 2         # blocks after a spin whose D takes the rocking noise
 SMOOTH_RATE_DPS = 10.0  # motion blocks below this encoder rate teach the noise estimate
+# Do no harm, the heading correction: the part of sd(c) that the wheel mismatch explains
+# (P_cm^2 / P_mm: at steady speed the bias and m add up to one slope, so that part of c
+# is the least separable) is held back by this many sigmas more than the rest.
+SOFT_MISMATCH_SIGMAS = 1.0
 
 
 RUN_CHUNK = 1 << 16     # samples converted to Python values at a time (run_arrays)
@@ -189,6 +193,7 @@ class GyroOdometryFilter:
         self.pend_var = 0.0
         self.escrow_prev_deg = 0.0  # halted increments of the previous block
         self.escrow_prev_n = 0
+        self.escrow_prev_u = 0.0    # their sum of (u - u_ref), re-based at each re-centring
         self._block_clear()
 
     def _block_clear(self) -> None:
@@ -217,6 +222,9 @@ class GyroOdometryFilter:
         self.p[C, :] = 0.0
         self.p[:, C] = 0.0
         self.c_out = 0.0
+        # the halted increments before the reset belong to the old heading
+        self.escrow_deg, self.escrow_n, self.escrow_u = 0.0, 0, 0.0
+        self.escrow_prev_deg, self.escrow_prev_n, self.escrow_prev_u = 0.0, 0, 0.0
 
     def recalibrate(self) -> None:
         self.calib.restart()
@@ -372,7 +380,7 @@ class GyroOdometryFilter:
             flags |= self._motion_update(t)
             # The halted samples just before the wheels moved are integrated after all.
             self._release(self.escrow_deg, self.escrow_n, self.escrow_u)
-            self._release(self.escrow_prev_deg, self.escrow_prev_n, 0.0)
+            self._release(self.escrow_prev_deg, self.escrow_prev_n, self.escrow_prev_u)
             self.escrow_prev_deg, self.escrow_prev_n = 0.0, 0
             self.pending = False
             self.quiet_blocks = 0 if self.rotating else self.quiet_blocks
@@ -393,9 +401,14 @@ class GyroOdometryFilter:
         shift = self._recentre()
         if self.pending:
             self.pend_u -= n * shift
+        self.escrow_prev_u -= self.escrow_prev_n * shift
         self.b_used = soft(self.x[B], f.odo_soft_bias_sigmas * math.sqrt(max(self.p[B, B], 0.0)))
-        self.c_out = soft(self.x[C], f.odo_soft_heading_sigmas
-                          * math.sqrt(max(self.p[C, C], 0.0)))
+        # the heading correction beyond h sd(c), and beyond h_m more sigmas of its part that
+        # the mismatch explains: sqrt(h^2 P_cc + h_m^2 P_cm^2 / P_mm)
+        h, h_m = f.odo_soft_heading_sigmas, SOFT_MISMATCH_SIGMAS
+        p_cc, p_mm, p_cm = max(self.p[C, C], 0.0), self.p[M, M], self.p[C, M]
+        explained = p_cm * p_cm / p_mm if p_mm > 0.0 else 0.0
+        self.c_out = soft(self.x[C], math.sqrt(h * h * p_cc + h_m * h_m * min(explained, p_cc)))
         self._block_clear()
         return flags
 
@@ -494,7 +507,7 @@ class GyroOdometryFilter:
             self.rotating = True
             self.quiet_blocks = 0
             self._release(self.escrow_deg, self.escrow_n, self.escrow_u)
-            self._release(self.escrow_prev_deg, self.escrow_prev_n, 0.0)
+            self._release(self.escrow_prev_deg, self.escrow_prev_n, self.escrow_prev_u)
             self.escrow_prev_deg, self.escrow_prev_n = 0.0, 0
             self.pending = False
             flags |= FLAG_ROTATING
@@ -504,12 +517,13 @@ class GyroOdometryFilter:
                 self.rotating = False
             # The previous block's halted samples were at rest after all.
             self.escrow_prev_deg, self.escrow_prev_n = self.escrow_deg, self.escrow_n
+            self.escrow_prev_u = self.escrow_u
             if self.pending and not self.rotating:
                 flags |= self._fuse_rest()
             self.pending = not self.rotating
             self.pend_g_deg, self.pend_u, self.pend_var = g_deg, self.u_sum, self.noise_var
-        if var_block is not None:
-            self._learn_noise(var_block)
+        if var_block is not None and not rotating:
+            self._learn_noise(var_block)    # a rotating block's variance is not the noise's
         return flags
 
     def _fuse_rest(self) -> int:
