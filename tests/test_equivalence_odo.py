@@ -30,7 +30,7 @@ from yawkit.host.spec import gyro_odometry_fixed as gf
 from yawkit.host.spec import manoeuvre as mv
 from yawkit.host.spec import profile as profile_mod
 from yawkit.host.spec import xfloat as xf
-from yawkit.host.spec.fixed_format import ODO_MOVED, ODO_REST, ODO_STAGES
+from yawkit.host.spec.fixed_format import ODO_MOVED, ODO_REST, ODO_SOFT_STAGE, ODO_STAGES
 from yawkit.host.spec.xfloat import XF
 
 FAMILIES = tuple(name for name, sc in SCENARIOS.items() if sc.family)
@@ -90,7 +90,8 @@ WORK_INT = ("release_u", "shift", "release_n", "release_prev_n", "learn", "fuse"
             "update")
 STATE_XF = ("innov", "noise_var", "nis_ema", "b_used", "c_out", "sd_var0", "pend_g",
             "pend_var", "rest_xb", "rest_rvar", "rest_s0", "rest_kk", "rest_bk")
-STATE_INT = ("yaw48", "turn_q", "c_out48", "pend_u", "escrow_prev_q", "eps0_q", "b_used_q",
+STATE_INT = ("yaw48", "turn_q", "c_out48", "pend_u", "escrow_prev_q", "escrow_prev_u",
+             "eps0_q", "b_used_q",
              "u", "u_ref", "quiet", "settle_needed", "split_i", "u_started", "quiet_blocks",
              "rotating", "guarded", "rock_left", "pending", "escrow_prev_n", "stage")
 
@@ -491,3 +492,35 @@ def test_output_clamps_are_reached():
         out = pair.step(20, 0, 0, 100)
         assert abs(pair.model.b_used_q) == 1 << 28 and out.bias_q == -sign * (1 << 28)
         assert abs(pair.model.c_out48) == 1 << 62
+
+
+def test_heading_threshold_edges_are_reached():
+    """The heading correction's threshold sqrt(h^2 P_cc + h_m^2 min(P_cm^2 / P_mm, P_cc))
+    where no run takes it (P is positive definite there, so P_cm^2 / P_mm <= P_cc up to
+    rounding): P_mm <= 0 (the mismatch's part taken as 0) and P_cm^2 / P_mm > P_cc (taken
+    as P_cc), written into both before the stage that applies them; the same in the C and
+    the model, and the correction the one each branch gives."""
+    prof, has_temp = variant_profile("temp")
+    pair = Pair(prof, has_temp, "heading threshold")
+    for _ in range(pair.model.z.calib_samples + 40):
+        pair.step(20, 0, 0, 100)
+    k = pair.model.k
+    x_c = xf.from_float(5.0)
+    for p_cc, p_cm, p_mm, capped in ((1.0, 10.0, -1.0, False), (1.0, 10.0, 0.0, False),
+                                     (1.0, 10.0, 1.0, True)):
+        while pair.model.stage != ODO_SOFT_STAGE:      # the next stage runs "soft"
+            pair.step(20, 0, 0, 100)
+        s, m = pair.native.state, pair.model
+        for (i, j), v in (((go.C, go.C), p_cc), ((go.C, go.M), p_cm), ((go.M, go.M), p_mm)):
+            m.p[gf.pidx(i, j)] = xf.from_float(v)
+            s.p[gf.pidx(i, j)].m, s.p[gf.pidx(i, j)].e = m.p[gf.pidx(i, j)]
+        m.x[go.C] = x_c
+        s.x[go.C].m, s.x[go.C].e = x_c
+        pair.check_state("injected")
+        pair.step(20, 0, 0, 100)
+        cc, x_now = m.p[gf.pidx(go.C, go.C)], m.x[go.C]     # as "soft" read them
+        thr = xf.sqrt(xf.add(xf.mul(k["soft_heading2"], cc),
+                             xf.mul(k["soft_mismatch2"], cc if capped else xf.ZERO)))
+        assert xf.gt(cc, xf.ZERO) and m.c_out == xf.soft(x_now, thr), (p_cc, p_cm, p_mm)
+    for _ in range(4 * pair.model.z.block_samples):
+        pair.step(20, 0, 0, 100)

@@ -324,7 +324,7 @@ def test_extreme_inputs_keep_every_integer_in_its_c_type():
                 assert 0 <= fix.yaw48 < (1 << 48)
                 for name in ("u", "u_ref", "b_used_q", "eps0_q"):
                     assert -(1 << 31) <= getattr(fix, name) < (1 << 31), name
-                for name in ("turn_q", "pend_u", "c_out48", "escrow_prev_q"):
+                for name in ("turn_q", "pend_u", "c_out48", "escrow_prev_q", "escrow_prev_u"):
                     assert -(1 << 63) <= getattr(fix, name) < (1 << 63), name
                 assert 0 <= fix.quiet <= 0xFFFF and 0 <= fix.quiet_blocks <= 255
             assert widest > 1 << 32          # the 64-bit sum of squares was needed

@@ -372,27 +372,28 @@ ODO_U_FRAC_BITS = ZARU_U_FRAC_BITS    # the low-passed temperature [LSB / 2^15]
 # and of one without (ODO_REST); "task:X" works on row X of P (a state's letter). Both
 # lists have ODO_STAGES stages: the update's flags (FUSED, REJECTED) and the guard change
 # at ODO_FLAG_STAGE, the bias in use and the heading correction at ODO_SOFT_STAGE (what
-# they depend on first, the rest of P's update after). A block of fewer samples than
+# they depend on first: x_b, P_bb, x_c, P_cc and, for the heading's threshold, P_cm and
+# P_mm; the rest of P's update after). A block of fewer samples than
 # stages runs the stages left over at the next block's end.
 ODO_MOVED = (
     ("decide", "terms", "v", "xd"),
     ("xc", "drow:D", "drow:B", "drow:K", "drow:SA"),
-    ("drow:SS", "drow:M", "drow:C", "drow:D", "crow:C", "crow:D", "qd"),
-    ("crow:B", "crow:K", "crow:C", "qw", "gate"),
+    ("drow:SS", "drow:M", "drow:C", "drow:D", "crow:C", "crow:D", "crow:M", "qd"),
+    ("crow:B", "crow:K", "crow:C", "qw", "gate", "rank1:M"),
     ("rank1c:B", "rank1c:K", "rank1:C", "recentre", "soft"),
-    ("crow:SA", "crow:SS", "crow:M", "rank1r:B", "rank1r:K"),
-    ("rank1:SA", "rank1:SS", "rank1:M"),
+    ("crow:SA", "crow:SS", "rank1r:B", "rank1r:K"),
+    ("rank1:SA", "rank1:SS"),
     ("rank1:D", "recrest", "recd"),
     ("var", "learn", "prep"),
 )
 ODO_REST = (
     ("decide", "terms", "v", "xd"),
     ("xc", "crow:C", "crow:B", "crow:K", "crow:C", "qw"),
-    ("rebase",),
-    ("fuse",),
+    ("rebase", "crow:M"),
+    ("fuse", "rank1:M"),
     ("rank1c:B", "rank1c:K", "rank1:C", "recentre", "soft"),
-    ("crow:SA", "crow:SS", "crow:M", "rank1r:B", "rank1r:K"),
-    ("rank1:SA", "rank1:SS", "rank1:M"),
+    ("crow:SA", "crow:SS", "rank1r:B", "rank1r:K"),
+    ("rank1:SA", "rank1:SS"),
     ("rank1:D", "recrest", "recd"),
     ("var", "learn", "prep"),
 )
@@ -439,6 +440,7 @@ def odo_format(profile: Profile, has_temp: bool = True) -> OdoFormat:
         NIS_CLIP,
         SA,
         SMOOTH_RATE_DPS,
+        SOFT_MISMATCH_SIGMAS,
         B,
         GyroOdometryFilter,
         K,
@@ -472,7 +474,10 @@ def odo_format(profile: Profile, has_temp: bool = True) -> OdoFormat:
         "one": 1.0,
         # the block's residual sum of squares about a line, from exact integer sums
         "var_c": 1.0 / (n * (n * n - 1) * (n - 2) * sens * sens),
-        "soft_bias": f.odo_soft_bias_sigmas, "soft_heading": f.odo_soft_heading_sigmas,
+        "soft_bias": f.odo_soft_bias_sigmas,
+        # the heading's threshold sqrt(h^2 P_cc + h_m^2 min(P_cm^2 / P_mm, P_cc))
+        "soft_heading2": f.odo_soft_heading_sigmas ** 2,
+        "soft_mismatch2": SOFT_MISMATCH_SIGMAS ** 2,
         "q_per_dps": q_per_dps, "deg_to_48": float(1 << 48) / 360.0,
         "sd_turn": f.odo_sigma_scale * t / q_per_dps, "floor2": f.odo_sigma_floor_deg ** 2,
         "p_d0": p0[0], "p_b0": p0[1], "p_k0": p0[2], "p_s0": p0[3], "p_m0": p0[5],

@@ -18,8 +18,9 @@ integrator halts once rest is certain) and adds what ZARU lacks:
 - a state c holds the heading error the output integrator has made so far: a rest that
   reveals the bias also corrects the heading driven with the old bias;
 - do no harm: the integrator uses the bias only by what exceeds its own uncertainty
-  (b_used = soft(b, n sd(b))), the heading correction likewise, and a guard turns the
-  motion update into a consider (Schmidt) update when the motion model does not fit;
+  (b_used = soft(b, n sd(b))), the heading correction likewise (with the part of sd(c)
+  that the wheel mismatch explains held back more), and a guard turns the motion update
+  into a consider (Schmidt) update when the motion model does not fit;
 - the heading's 1-sigma is an output.
 
 Block state x = [D, b, k, s_a, s_s, m, c]:
@@ -47,8 +48,11 @@ Steps, per sample:
      c. a block without ticks: D follows the gyro (no motion information); if the block
         was settled, the gyro confirms rest or reports a rotation (escrow integrated);
         a confirmed block held back one block is fused as a direct bias observation
-     d. the gyro noise estimate takes in the block (after the block was used)
-     e. the bias in use and the heading correction, each soft-thresholded by its sd
+     d. the gyro noise estimate takes in the block (after the block was used; not a block
+        found rotating)
+     e. the bias in use and the heading correction, each soft-thresholded by its sd (the
+        heading's part of its sd that the wheel mismatch explains held back by
+        SOFT_MISMATCH_SIGMAS more)
 """
 from __future__ import annotations
 

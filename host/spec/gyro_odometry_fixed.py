@@ -26,22 +26,24 @@ after. The tasks:
   A = I + e_t a^T: "t" first, P_tt += a . P_t (P_tt is then P's new column t, entry t),
   each other row i: P_it += a . P_i, then "t" again: P_tt += a . P_t of the new column);
   c's row takes the released escrow as well (below); a block without ticks skips D's row
-  (the re-basing of D below zeroes it); c's rows s_a, s_s, m come after the bias (before
-  the update's entries that they read);
+  (the re-basing of D below zeroes it); c's row m comes after D's row of c (which reads
+  P_cm), before the update's row m (the heading correction reads P_cm and P_mm); c's rows
+  s_a, s_s come after the bias (before the update's entries that they read);
 - qd, qw: the process noise of D (from the rounded rest variance of the last "prep" and the
   squared tick counts of the parts), of the random walks and of c;
 - gate (a block with ticks): the innovation gate (FLAG_REJECTED, D re-based), the guard;
   P's column D kept for the update; rebase, fuse (a block without ticks): D re-based, the
   held rest block's P h, innovation and gain denominator (FLAG_FUSED), this block held;
 - rank1:X, rank1c:X, rank1r:X: a row of the update (x_X, P's row X, K_X = (P h)_X / s),
-  all of it, or of the rows of b and k first the state and the entries with b, k and c,
-  later those with s_a, s_s and m; under the guard (a consider update) the rows of b, k and
+  all of it, or of the rows of b and k first the state and the entries with b and k,
+  later those with s_a, s_s, m and c; under the guard (a consider update) the rows of b, k and
   c keep their state and take only the terms of the rows the update corrects;
 - recentre, recrest, recd: the regressor re-centred (b holds the bias now): x_b and P_bb,
   P_bk first, P's other rows of b after the update's rows they read;
-- soft (stage 5): the bias in use and the heading correction, each beyond its own sd; the
+- soft (stage 5): the bias in use beyond its own sd, the heading correction beyond
+  sqrt(h^2 P_cc + h_m^2 min(P_cm^2 / P_mm, P_cc)) (gyro_odometry.SOFT_MISMATCH_SIGMAS); the
   new bias back-dated; the sd's base;
-- learn: the gyro noise estimate takes in the block; prep (the last stage): the parts of
+- learn: the gyro noise estimate takes in the block (not a rest block found rotating); prep (the last stage): the parts of
   the next block's rest test (also made by a recalibration).
 
 Where it is not the float's arithmetic (docs/fixed_point.md, "gyro-odometry"):
@@ -60,7 +62,10 @@ Where it is not the float's arithmetic (docs/fixed_point.md, "gyro-odometry"):
 - the consider update sets only the terms that do not cancel; the rest test's spread is
   summed in another order from parts made at the previous block's end; D's process noise
   from the squared tick counts; the sd's base max(P_cc, 0) + floor^2 is summed at stage 5;
-- reset_yaw during the stages also drops what they would still add to c;
+- reset_yaw during the stages also drops what they would still add to c (it empties both
+  escrows as the float's does: the done block's was released or moved at "decide");
+- the previous block's escrow's sum of u - u_ref is re-based at "recentre" (the float
+  re-bases it at its block's end; it is read only at the next block's "decide");
 - the integrator subtracts b_used rounded to a Q unit (clamped to +-2^28 Q), the output
   heading correction is c_out in 2^48 per turn, the heading's sd is in deg / 2^16.
 """
@@ -116,8 +121,8 @@ QUIET_MAX = 0xFFFF
 GUARD_HELD = (B, K, C)          # the states a consider update leaves alone
 V_D_STATES = (B, K, SA, SS, M)  # the states of F's row of D (OdoWork.vd)
 V_C_STATES = (B, K)             # ... of c (OdoWork.vc)
-RANK1_CORE = (B, K, C)          # the update's entries _t_rank1c takes (rows b, k)
-RANK1_REST = (SA, SS, M)        # ... and _t_rank1r
+RANK1_CORE = (B, K)             # the update's entries _t_rank1c takes (rows b, k)
+RANK1_REST = (SA, SS, M, C)     # ... and _t_rank1r
 
 
 def pidx(i: int, j: int) -> int:
@@ -179,7 +184,7 @@ class OdoWork:
     inv_s: XF = xf.ZERO       # 1 / (h P h + r)
     nu: XF = xf.ZERO          # the innovation [deg]
     shift: int = 0            # the regressor's re-centring [u units]
-    release_u: int = 0        # the released escrow's sum of u - u_ref
+    release_u: int = 0        # the released escrows' sum of u - u_ref (both blocks')
     release_n: int = 0        # released samples of this block's escrow
     release_prev_n: int = 0   # ... of the previous block's
     learn: bool = False       # the noise estimate takes in var_block
@@ -240,6 +245,7 @@ class GyroOdometryFixedFilter:
         self.pend_var = xf.ZERO
         self.escrow_prev_q = 0
         self.escrow_prev_n = 0
+        self.escrow_prev_u = 0        # their sum of u - u_ref, re-based at each re-centring
         self.acc = OdoBlock()         # the block being filled
         self.done = OdoBlock()        # the block the stages work on
         self.work = OdoWork()
@@ -259,6 +265,11 @@ class GyroOdometryFixedFilter:
         self.c_out = xf.ZERO
         self.c_out48 = 0
         self.sd_var0 = self.k["floor2"]
+        # the halted samples before the reset belong to the old heading: both escrows
+        # emptied (the done block's was released or moved to the previous one already)
+        a = self.acc
+        a.escrow_q = a.escrow_n = a.escrow_u = 0
+        self.escrow_prev_q = self.escrow_prev_n = self.escrow_prev_u = 0
         # the stages still to run add nothing to c: the float's reset comes after its
         # block's end, which the stages carry out later
         d, w = self.done, self.work
@@ -440,7 +451,8 @@ class GyroOdometryFixedFilter:
         w.g_deg = self._i64k(g_q, "t_per_q")
         if blk.ticks:
             self._release(blk.escrow_n, blk.escrow_q, blk.escrow_u, current=True)
-            self._release(self.escrow_prev_n, self.escrow_prev_q, 0, current=False)
+            self._release(self.escrow_prev_n, self.escrow_prev_q, self.escrow_prev_u,
+                          current=False)
             self.pending = False
             if self.rotating:
                 self.quiet_blocks = 0
@@ -448,7 +460,7 @@ class GyroOdometryFixedFilter:
         if blk.all_settled:
             return self._rest_block()
         self._release(blk.escrow_n, blk.escrow_q, blk.escrow_u, current=True)
-        self.escrow_prev_q, self.escrow_prev_n = 0, 0
+        self.escrow_prev_q, self.escrow_prev_n, self.escrow_prev_u = 0, 0, 0
         self.pending = False
         return 0
 
@@ -472,7 +484,8 @@ class GyroOdometryFixedFilter:
             self.rotating = True
             self.quiet_blocks = 0
             self._release(blk.escrow_n, blk.escrow_q, blk.escrow_u, current=True)
-            self._release(self.escrow_prev_n, self.escrow_prev_q, 0, current=False)
+            self._release(self.escrow_prev_n, self.escrow_prev_q, self.escrow_prev_u,
+                          current=False)
             self.pending = False
             flags |= FLAG_ROTATING
         else:
@@ -481,10 +494,11 @@ class GyroOdometryFixedFilter:
                 self.rotating = False
             # The previous block's halted samples were at rest after all.
             self.escrow_prev_q, self.escrow_prev_n = blk.escrow_q, blk.escrow_n
+            self.escrow_prev_u = blk.escrow_u     # re-based by "recentre"
             w.fuse = self.pending and not self.rotating
             w.hold, w.hold_var = not self.rotating, self.noise_var
             self.pending = False      # until "fuse" has fused the held one
-        w.learn = True
+        w.learn = not rotating        # a rotating block's variance is not the noise's
         return flags
 
     def _t_terms(self) -> int:
@@ -663,12 +677,12 @@ class GyroOdometryFixedFilter:
 
     def _t_rank1c(self, i: int) -> int:
         """6b / 6c: row i (b or k) of the update, what the bias in use and the rest test
-        need first: x_i and the entries with b, k and c."""
+        need first: x_i and the entries with b and k."""
         self._rank1(i, RANK1_CORE, True)
         return 0
 
     def _t_rank1r(self, i: int) -> int:
-        """6b / 6c: the rest of row i (b or k): the entries with s_a, s_s and m."""
+        """6b / 6c: the rest of row i (b or k): the entries with s_a, s_s, m and c."""
         self._rank1(i, RANK1_REST, False)
         return 0
 
@@ -690,13 +704,15 @@ class GyroOdometryFixedFilter:
 
     def _t_recentre(self) -> int:
         """6e: the regressor re-centred (b holds the bias now): x_b += s k, P_bb and P_bk
-        by A = I + s e_b e_k^T (its rows b, k, b); the regressor's sum of the held block."""
+        by A = I + s e_b e_k^T (its rows b, k, b); the regressor's sums of the held block
+        and of the previous block's escrow."""
         w = self.work
         if w.shift:
             self.x[B] = xf.add(self.x[B], xf.mul(self._i64k(w.shift, "u_unit"), self.x[K]))
         self._recentre_rows((B, K, B))
         if self.pending:
             self.pend_u -= self.z.block_samples * w.shift
+        self.escrow_prev_u -= self.escrow_prev_n * w.shift
         return 0
 
     def _t_recrest(self) -> int:
@@ -711,16 +727,22 @@ class GyroOdometryFixedFilter:
         return 0
 
     def _t_soft(self) -> int:
-        """6e, the last stage: the bias in use and the heading correction, each beyond its
-        own sd; the new bias back-dated; the sd's base."""
+        """6e: the bias in use beyond its own sd, the heading correction beyond sqrt(h^2
+        P_cc + h_m^2 min(P_cm^2 / P_mm, P_cc)) (the part of its sd that the mismatch
+        explains held back by h_m more; 0 for P_mm <= 0); the new bias back-dated; the
+        sd's base."""
         k, p = self.k, self.p
         self.b_used = xf.soft(self.x[B], xf.mul(k["soft_bias"], xf.sqrt(p[pidx(B, B)])))
-        self.c_out = xf.soft(self.x[C], xf.mul(k["soft_heading"], xf.sqrt(p[pidx(C, C)])))
+        p_cc, p_mm, p_cm = xf.maximum(p[pidx(C, C)], xf.ZERO), p[pidx(M, M)], p[pidx(C, M)]
+        explained = xf.div(xf.mul(p_cm, p_cm), p_mm) if xf.gt(p_mm, xf.ZERO) else xf.ZERO
+        thr2 = xf.add(xf.mul(k["soft_heading2"], p_cc),
+                      xf.mul(k["soft_mismatch2"], xf.minimum(explained, p_cc)))
+        self.c_out = xf.soft(self.x[C], xf.sqrt(thr2))
         b_old_q = self.b_used_q
         self.b_used_q = xf.to_fixed(xf.mul(self.b_used, k["q_per_dps"]), 0, ODO_B_MAX)
         self._backdate(self.b_used_q - b_old_q)
         self.c_out48 = xf.to_fixed(xf.mul(self.c_out, k["deg_to_48"]), 0, ODO_C48_MAX)
-        self.sd_var0 = xf.add(xf.maximum(p[pidx(C, C)], xf.ZERO), k["floor2"])
+        self.sd_var0 = xf.add(p_cc, k["floor2"])
         return 0
 
     def _t_prep(self) -> int:
@@ -759,15 +781,17 @@ class GyroOdometryFixedFilter:
 
     def _release(self, n_samples: int, rate_sum_q: int, u_sum: int, current: bool) -> None:
         """Escrowed samples integrated after all (they were not at rest): their yaw now,
-        their share of c and P in c's prediction; current: this block's escrow, else the
-        previous block's, which is then emptied."""
+        their share of c and P in c's prediction (release_u: the sum of u - u_ref of both
+        escrows); current: this block's escrow (released first), else the previous
+        block's, which is then emptied."""
         if n_samples:
             self._integrate(rate_sum_q)
         if current:
             self.work.release_n, self.work.release_u = n_samples, u_sum
         else:
             self.work.release_prev_n = n_samples
-            self.escrow_prev_q, self.escrow_prev_n = 0, 0
+            self.work.release_u += u_sum
+            self.escrow_prev_q, self.escrow_prev_n, self.escrow_prev_u = 0, 0, 0
 
     def _rebase_d(self) -> None:
         """D := the measurement; no correlation with the rest of the state."""
