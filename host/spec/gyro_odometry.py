@@ -18,8 +18,9 @@ integrator halts once rest is certain) and adds what ZARU lacks:
 - a state c holds the heading error the output integrator has made so far: a rest that
   reveals the bias also corrects the heading driven with the old bias;
 - do no harm: the integrator uses the bias only by what exceeds its own uncertainty
-  (b_used = soft(b, n sd(b))), the heading correction likewise, and a guard turns the
-  motion update into a consider (Schmidt) update when the motion model does not fit;
+  (b_used = soft(b, n sd(b))), the heading correction likewise (with the part of sd(c)
+  that the wheel mismatch explains held back more), and a guard turns the motion update
+  into a consider (Schmidt) update when the motion model does not fit;
 - the heading's 1-sigma is an output.
 
 Block state x = [D, b, k, s_a, s_s, m, c]:
@@ -47,8 +48,11 @@ Steps, per sample:
      c. a block without ticks: D follows the gyro (no motion information); if the block
         was settled, the gyro confirms rest or reports a rotation (escrow integrated);
         a confirmed block held back one block is fused as a direct bias observation
-     d. the gyro noise estimate takes in the block (after the block was used)
-     e. the bias in use and the heading correction, each soft-thresholded by its sd
+     d. the gyro noise estimate takes in the block (after the block was used; not a block
+        found rotating)
+     e. the bias in use and the heading correction, each soft-thresholded by its sd (the
+        heading's part of its sd that the wheel mismatch explains held back by
+        SOFT_MISMATCH_SIGMAS more)
 """
 from __future__ import annotations
 
@@ -82,6 +86,10 @@ GUARD_ON, GUARD_OFF = 3.0, 1.5   # the innovation guard's hysteresis (NIS EMA)
 NIS_CLIP = 16.0
 ROCK_BLOCKS = 2         # blocks after a spin whose D takes the rocking noise
 SMOOTH_RATE_DPS = 10.0  # motion blocks below this encoder rate teach the noise estimate
+# Do no harm, the heading correction: the part of sd(c) that the wheel mismatch explains
+# (P_cm^2 / P_mm: at steady speed the bias and m add up to one slope, so that part of c
+# is the least separable) is held back by this many sigmas more than the rest.
+SOFT_MISMATCH_SIGMAS = 1.0
 
 
 RUN_CHUNK = 1 << 16     # samples converted to Python values at a time (run_arrays)
@@ -189,6 +197,7 @@ class GyroOdometryFilter:
         self.pend_var = 0.0
         self.escrow_prev_deg = 0.0  # halted increments of the previous block
         self.escrow_prev_n = 0
+        self.escrow_prev_u = 0.0    # their sum of (u - u_ref), re-based at each re-centring
         self._block_clear()
 
     def _block_clear(self) -> None:
@@ -217,6 +226,9 @@ class GyroOdometryFilter:
         self.p[C, :] = 0.0
         self.p[:, C] = 0.0
         self.c_out = 0.0
+        # the halted increments before the reset belong to the old heading
+        self.escrow_deg, self.escrow_n, self.escrow_u = 0.0, 0, 0.0
+        self.escrow_prev_deg, self.escrow_prev_n, self.escrow_prev_u = 0.0, 0, 0.0
 
     def recalibrate(self) -> None:
         self.calib.restart()
@@ -372,7 +384,7 @@ class GyroOdometryFilter:
             flags |= self._motion_update(t)
             # The halted samples just before the wheels moved are integrated after all.
             self._release(self.escrow_deg, self.escrow_n, self.escrow_u)
-            self._release(self.escrow_prev_deg, self.escrow_prev_n, 0.0)
+            self._release(self.escrow_prev_deg, self.escrow_prev_n, self.escrow_prev_u)
             self.escrow_prev_deg, self.escrow_prev_n = 0.0, 0
             self.pending = False
             self.quiet_blocks = 0 if self.rotating else self.quiet_blocks
@@ -393,9 +405,14 @@ class GyroOdometryFilter:
         shift = self._recentre()
         if self.pending:
             self.pend_u -= n * shift
+        self.escrow_prev_u -= self.escrow_prev_n * shift
         self.b_used = soft(self.x[B], f.odo_soft_bias_sigmas * math.sqrt(max(self.p[B, B], 0.0)))
-        self.c_out = soft(self.x[C], f.odo_soft_heading_sigmas
-                          * math.sqrt(max(self.p[C, C], 0.0)))
+        # the heading correction beyond h sd(c), and beyond h_m more sigmas of its part that
+        # the mismatch explains: sqrt(h^2 P_cc + h_m^2 P_cm^2 / P_mm)
+        h, h_m = f.odo_soft_heading_sigmas, SOFT_MISMATCH_SIGMAS
+        p_cc, p_mm, p_cm = max(self.p[C, C], 0.0), self.p[M, M], self.p[C, M]
+        explained = p_cm * p_cm / p_mm if p_mm > 0.0 else 0.0
+        self.c_out = soft(self.x[C], math.sqrt(h * h * p_cc + h_m * h_m * min(explained, p_cc)))
         self._block_clear()
         return flags
 
@@ -494,7 +511,7 @@ class GyroOdometryFilter:
             self.rotating = True
             self.quiet_blocks = 0
             self._release(self.escrow_deg, self.escrow_n, self.escrow_u)
-            self._release(self.escrow_prev_deg, self.escrow_prev_n, 0.0)
+            self._release(self.escrow_prev_deg, self.escrow_prev_n, self.escrow_prev_u)
             self.escrow_prev_deg, self.escrow_prev_n = 0.0, 0
             self.pending = False
             flags |= FLAG_ROTATING
@@ -504,12 +521,13 @@ class GyroOdometryFilter:
                 self.rotating = False
             # The previous block's halted samples were at rest after all.
             self.escrow_prev_deg, self.escrow_prev_n = self.escrow_deg, self.escrow_n
+            self.escrow_prev_u = self.escrow_u
             if self.pending and not self.rotating:
                 flags |= self._fuse_rest()
             self.pending = not self.rotating
             self.pend_g_deg, self.pend_u, self.pend_var = g_deg, self.u_sum, self.noise_var
-        if var_block is not None:
-            self._learn_noise(var_block)
+        if var_block is not None and not rotating:
+            self._learn_noise(var_block)    # a rotating block's variance is not the noise's
         return flags
 
     def _fuse_rest(self) -> int:
