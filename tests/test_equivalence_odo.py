@@ -84,7 +84,7 @@ def _xf(v) -> tuple[int, int]:
 BLOCK_FIELDS = ("u_sum", "u_int_sum", "bused_sum", "escrow_q", "escrow_u", "g_sq", "g_sum",
                 "g_isum", "e_arc", "e_spin", "e_edge", "x_ticks", "last_diff", "n", "n_int",
                 "ticks", "all_settled", "escrow_n")
-WORK_XF = ("g_deg", "e_deg", "var_block", "d_incr", "hold_var", "inv_s", "nu")
+WORK_XF = ("g_deg", "e_deg", "var_block", "d_incr", "sh", "hold_var", "inv_s", "nu")
 WORK_XF_ARRAYS = ("vd", "vc", "ph")
 WORK_INT = ("release_u", "shift", "release_n", "release_prev_n", "learn", "fuse", "hold",
             "update")

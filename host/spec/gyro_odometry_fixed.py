@@ -174,6 +174,7 @@ class OdoWork:
     # F's row of c without its 1, on b, k, the released samples with the integrated ones:
     # (n_int + n_rel) T [s], T sum(u - u_ref) over them [s u]
     vc: list[XF] = field(default_factory=lambda: [xf.ZERO] * 2)
+    sh: XF = xf.ZERO          # the re-centring's shift in xfloat [the regressor's unit]
     hold_var: XF = xf.ZERO    # the noise estimate a held block keeps [(deg/s)^2]
     ph: list[XF] = field(default_factory=lambda: [xf.ZERO] * N_STATES)   # the update's P h
     inv_s: XF = xf.ZERO       # 1 / (h P h + r)
@@ -504,13 +505,15 @@ class GyroOdometryFixedFilter:
         return 0
 
     def _t_v(self) -> int:
-        """F's rows of D (n T, T sum(u - u_ref), X) and of c with the released samples."""
+        """F's rows of D (n T, T sum(u - u_ref), X) and of c with the released samples; the
+        re-centring's shift in xfloat."""
         blk, w = self.done, self.work
         w.vd[0] = self.k["nt"]
         w.vd[1] = self._i64k(blk.u_sum, "u_t")
         w.vd[4] = self._i64k(blk.x_ticks, "half_tick_m")
         w.vc[0] = self._i64k(blk.n_int + w.release_n + w.release_prev_n, "t")
         w.vc[1] = self._i64k(blk.u_int_sum + w.release_u, "u_t")
+        w.sh = self._i64k(w.shift, "u_unit")
         return 0
 
     def _t_xd(self) -> int:
@@ -681,19 +684,18 @@ class GyroOdometryFixedFilter:
         return 0
 
     def _recentre_rows(self, rows: tuple[int, ...]) -> None:
-        """Rows of P's re-centring (P := A P A^T, A = I + s e_b e_k^T), s from the shift."""
+        """Rows of P's re-centring (P := A P A^T, A = I + s e_b e_k^T), s the shift."""
         w = self.work
         if w.shift:
-            s = self._i64k(w.shift, "u_unit")
             for r in rows:
-                self._row(B, r, [(K, s)])
+                self._row(B, r, [(K, w.sh)])
 
     def _t_recentre(self) -> int:
         """6e: the regressor re-centred (b holds the bias now): x_b += s k, P_bb and P_bk
         by A = I + s e_b e_k^T (its rows b, k, b); the regressor's sum of the held block."""
         w = self.work
         if w.shift:
-            self.x[B] = xf.add(self.x[B], xf.mul(self._i64k(w.shift, "u_unit"), self.x[K]))
+            self.x[B] = xf.add(self.x[B], xf.mul(w.sh, self.x[K]))
         self._recentre_rows((B, K, B))
         if self.pending:
             self.pend_u -= self.z.block_samples * w.shift
