@@ -56,7 +56,7 @@ from .firmware import FirmwareConfigError
 # on its bench (docs/fixed_point.md, "gyro-odometry", "On the AVR"); a span steps it as
 # often as the other methods, so a gap's tick is bounded by span x this worst.
 FILTER_WORST_CYCLES = {"raw": 576, "hdr": 620, "ehdr": 814, "augmented": 1312, "zaru": 6209,
-                       "gyro-odometry": 22_187}
+                       "gyro-odometry": 21_986}
 # The rest of a tick: the worst busy time measured by `python benchmarks/firmware.py`
 # (default profile, the virtual kit on 60 s of `cleaning` seed 1, plain and with a ping,
 # a reset-yaw and a recalibrate: the ping tick, which builds the 94-byte reply; PB0 high
