@@ -93,10 +93,11 @@ def cmd_native(args: argparse.Namespace) -> int:
 
             from .native import build_odo
             native = build_odo(prof, has_temp=log.temp is not None)
-            got = native.run_arrays(log.gyro_z, d_left, d_right, log.temp)
-            want = GyroOdometryFixedFilter(prof, has_temp=log.temp is not None).run_arrays(
+            odo_got = native.run_arrays(log.gyro_z, d_left, d_right, log.temp)
+            odo_want = GyroOdometryFixedFilter(prof, has_temp=log.temp is not None).run_arrays(
                 log.gyro_z, d_left, d_right, log.temp)
-            bad = [name for name in ODO_FIELDS if not np.array_equal(got[name], want[name])]
+            bad = [name for name in ODO_FIELDS
+                   if not np.array_equal(odo_got[name], odo_want[name])]
         else:
             native = build_native(prof, method)
             got = native.run_arrays(log.gyro_z, d_left, d_right, log.temp)

@@ -252,8 +252,9 @@ def _dead_reckon(log: Log, profile: Profile, yaw_deg: np.ndarray,
         distance = _distance(log, profile, pos, pos + k)
         for j, (trig, out) in enumerate(((np.cos, x_m), (np.sin, y_m))):
             travel = distance * trig(heading)
-            sums = travel.cumsum() if carried[j] is None else \
-                np.concatenate((carried[j], travel)).cumsum()[1:]
+            last = carried[j]
+            sums = travel.cumsum() if last is None else \
+                np.concatenate((last, travel)).cumsum()[1:]
             if sums.size:
                 carried[j] = sums[-1:]
             np.add(start[j], sums, out=out[pos:pos + k])

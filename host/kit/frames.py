@@ -220,7 +220,9 @@ class SampleFrame:
         span = payload[-1] if n in (SPAN_PAYLOAD_SIZE, SPAN_SD_PAYLOAD_SIZE) else 1
         sd = _SD.unpack_from(payload, SAMPLE_PAYLOAD_SIZE)[0] if n >= SAMPLE_SD_PAYLOAD_SIZE \
             else None
-        return cls(*fields, span, sd)
+        seq, kit_flags, gyro_z, temp, d_left, d_right, yaw_bam, bias_q, manoeuvre, flags = fields
+        return cls(seq, kit_flags, gyro_z, temp, d_left, d_right, yaw_bam, bias_q, manoeuvre,
+                   flags, span=span, yaw_sd_q16=sd)
 
 
 @dataclass(frozen=True)

@@ -490,11 +490,13 @@ class SampleFrames(Sequence[fr.SampleFrame]):
     def __init__(self, columns: dict[str, np.ndarray]):
         if "span" not in columns:       # columns of frames before spans: every span 1
             n = len(next(iter(columns.values()))) if columns else 0
-            columns = {**columns, "span": np.ones(n, dtype=np.uint8)}
+            spans: dict[str, np.ndarray] = {**columns, "span": np.ones(n, dtype=np.uint8)}
+            columns = spans
         names = COLUMNS + tuple(name for name in OPTIONAL_COLUMNS if name in columns)
         if SD_MASK in columns and SD_FIELD not in columns:
             raise ValueError(f"column {SD_MASK} without {SD_FIELD}")
-        self.columns = {name: np.asarray(columns[name], dtype=DTYPES[name]) for name in names}
+        self.columns: dict[str, np.ndarray] = {
+            name: np.asarray(columns[name], dtype=DTYPES[name]) for name in names}
         lengths = {len(a) for a in self.columns.values()}
         if len(lengths) > 1:
             raise ValueError(f"columns of different lengths {sorted(lengths)}")
@@ -806,7 +808,7 @@ def replay(frames: Sequence[fr.Frame] | SampleFrames, profile: Profile, *,
             k = int(np.argmax(differ))
             first = (batch[k][0], batch_step0 + k, tuple(int(e[k]) for e in expected),
                      tuple(int(g[k]) for g in got), batch[k][1])
-        held = tuple(int(e[-1]) for e in expected)     # type: ignore[assignment]
+        held = tuple(int(e[-1]) for e in expected)
         batch.clear()
 
     def command(code: int) -> bool:

@@ -588,7 +588,8 @@ class GyroOdometryFilter:
                 out[i] = step(g, dl, dr, tc)
                 eps0[start + i] = self.eps0_lsb
             m = stop - start
-            for column, values in enumerate((rate, bias, yaw_sd, manoeuvre, yaw, flags)):
+            targets: tuple[np.ndarray, ...] = (rate, bias, yaw_sd, manoeuvre, yaw, flags)
+            for column, values in enumerate(targets):
                 values[start:stop] = out[:m, column]     # as .astype(int8 / uint8) did
         return GyroOdometryTrace(rate, bias, yaw_sd, manoeuvre, yaw, flags,
                                  np.divide(eps0, self.sens, out=eps0))
