@@ -30,7 +30,7 @@ from yawkit.host.spec import gyro_odometry_fixed as gf
 from yawkit.host.spec import manoeuvre as mv
 from yawkit.host.spec import profile as profile_mod
 from yawkit.host.spec import xfloat as xf
-from yawkit.host.spec.fixed_format import ODO_MOVED, ODO_REST, ODO_STAGES
+from yawkit.host.spec.fixed_format import ODO_MOVED, ODO_REST, ODO_SOFT_STAGE, ODO_STAGES
 from yawkit.host.spec.xfloat import XF
 
 FAMILIES = tuple(name for name, sc in SCENARIOS.items() if sc.family)
@@ -486,8 +486,24 @@ def test_output_clamps_are_reached():
         huge = xf.from_float(sign * 1e5)
         tiny = xf.from_float(1e-12)
         _inject(pair, x_B=huge, x_C=xf.from_float(sign * 1e9), p_B=tiny, p_C=tiny)
-        while pair.model.stage != ODO_STAGES:       # to the stage that applies them
+        while pair.model.stage != ODO_SOFT_STAGE:   # to the stage that applies them
             pair.step(20, 0, 0, 100)
         out = pair.step(20, 0, 0, 100)
         assert abs(pair.model.b_used_q) == 1 << 28 and out.bias_q == -sign * (1 << 28)
         assert abs(pair.model.c_out48) == 1 << 62
+
+
+def test_quiet_counter_saturates():
+    """The samples since the last tick saturate at 0xFFFF (22 minutes without a tick at
+    50 Hz, written into both): the next samples keep it there, the same in the C and the
+    model; a tick restarts it."""
+    prof, has_temp = variant_profile("temp")
+    pair = Pair(prof, has_temp, "quiet")
+    for _ in range(pair.model.z.calib_samples + 40):
+        pair.step(20, 0, 0, 100)
+    _inject(pair, quiet=gf.QUIET_MAX - 1)
+    for _ in range(3):
+        pair.step(20, 0, 0, 100)
+        assert pair.model.quiet == gf.QUIET_MAX
+    pair.step(20, 1, 1, 100)
+    assert pair.model.quiet == 0
