@@ -487,7 +487,7 @@ def test_output_clamps_are_reached():
         huge = xf.from_float(sign * 1e5)
         tiny = xf.from_float(1e-12)
         _inject(pair, x_B=huge, x_C=xf.from_float(sign * 1e9), p_B=tiny, p_C=tiny)
-        while pair.model.stage != ODO_STAGES:       # to the stage that applies them
+        while pair.model.stage != ODO_SOFT_STAGE:   # to the stage that applies them
             pair.step(20, 0, 0, 100)
         out = pair.step(20, 0, 0, 100)
         assert abs(pair.model.b_used_q) == 1 << 28 and out.bias_q == -sign * (1 << 28)
@@ -524,3 +524,19 @@ def test_heading_threshold_edges_are_reached():
         assert xf.gt(cc, xf.ZERO) and m.c_out == xf.soft(x_now, thr), (p_cc, p_cm, p_mm)
     for _ in range(4 * pair.model.z.block_samples):
         pair.step(20, 0, 0, 100)
+
+
+def test_quiet_counter_saturates():
+    """The samples since the last tick saturate at 0xFFFF (22 minutes without a tick at
+    50 Hz, written into both): the next samples keep it there, the same in the C and the
+    model; a tick restarts it."""
+    prof, has_temp = variant_profile("temp")
+    pair = Pair(prof, has_temp, "quiet")
+    for _ in range(pair.model.z.calib_samples + 40):
+        pair.step(20, 0, 0, 100)
+    _inject(pair, quiet=gf.QUIET_MAX - 1)
+    for _ in range(3):
+        pair.step(20, 0, 0, 100)
+        assert pair.model.quiet == gf.QUIET_MAX
+    pair.step(20, 1, 1, 100)
+    assert pair.model.quiet == 0
