@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import zaru_kit
 
 from yawkit.codegen import virtual_kit as vk
 from yawkit.host.cli import main as cli
@@ -24,26 +25,13 @@ from yawkit.host.kit import link as link_mod
 from yawkit.host.kit import replay, verify
 from yawkit.host.kit.motion import Motion, still_ticks
 
+# zaru's firmware for this module's tests (tests/zaru_kit.py)
+profile, firmware_build, profile_toml = (zaru_kit.profile, zaru_kit.firmware_build,
+                                         zaru_kit.profile_toml)
+
 HZ = 50
 SPIN_LSB = 1965                  # 15 deg/s at the tests' +-250 deg/s
 SPIN_COUNTS = 4                  # per wheel and tick, opposite ways
-
-# The firmware's machinery against zaru's frames and cycle budget (conftest.py, zaru_profile).
-@pytest.fixture(scope="module")
-def profile(zaru_profile):
-    return zaru_profile
-
-
-@pytest.fixture(scope="module")
-def firmware_build(zaru_firmware_build):
-    return zaru_firmware_build
-
-
-@pytest.fixture(scope="module")
-def profile_toml(profile, tmp_path_factory):
-    path = tmp_path_factory.mktemp("profile") / "zaru.toml"
-    path.write_text(profile.to_toml())
-    return path
 
 
 

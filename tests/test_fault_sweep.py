@@ -21,10 +21,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import zaru_kit
 
 from yawkit.codegen import virtual_kit as vk
 from yawkit.host.kit import frames as fr
 from yawkit.host.kit import replay
+
+# zaru's firmware for this module's tests (tests/zaru_kit.py)
+profile, firmware_build, profile_toml = (zaru_kit.profile, zaru_kit.firmware_build,
+                                         zaru_kit.profile_toml)
 
 BENCH = Path(__file__).resolve().parent.parent / "benchmarks" / "fault_sweep.py"
 spec = importlib.util.spec_from_file_location("fault_sweep", BENCH)
@@ -38,23 +43,6 @@ T = 170                         # an ordinary tick (no configuration check), cal
 # TEMP_OUT of the status burst, and the FIFO burst
 TEMP_BYTES = (70.0, 80.0)
 FIFO_BYTES = (250.0, 262.0)
-
-# The firmware's fault handling against zaru's cycle budget (conftest.py, zaru_profile).
-@pytest.fixture(scope="module")
-def profile(zaru_profile):
-    return zaru_profile
-
-
-@pytest.fixture(scope="module")
-def firmware_build(zaru_firmware_build):
-    return zaru_firmware_build
-
-
-@pytest.fixture(scope="module")
-def profile_toml(profile, tmp_path_factory):
-    path = tmp_path_factory.mktemp("profile") / "zaru.toml"
-    path.write_text(profile.to_toml())
-    return path
 
 
 

@@ -14,6 +14,7 @@ import math
 
 import numpy as np
 import pytest
+import zaru_kit
 
 from yawkit.codegen import firmware as fw
 from yawkit.codegen import loop_budget as lb
@@ -25,25 +26,12 @@ from yawkit.host.kit import verify as kv
 from yawkit.host.kit.recorder import Recorder
 from yawkit.host.spec.fixed import FixedFilter
 
+# zaru's firmware for this module's tests (tests/zaru_kit.py)
+profile, firmware_build, profile_toml = (zaru_kit.profile, zaru_kit.firmware_build,
+                                         zaru_kit.profile_toml)
+
 SPIN_DPS = 90.0
 GLITCH_AT = 300                  # the sample at which the glitch starts (in the spin)
-
-# The firmware's fault handling against zaru's cycle budget (conftest.py, zaru_profile).
-@pytest.fixture(scope="module")
-def profile(zaru_profile):
-    return zaru_profile
-
-
-@pytest.fixture(scope="module")
-def firmware_build(zaru_firmware_build):
-    return zaru_firmware_build
-
-
-@pytest.fixture(scope="module")
-def profile_toml(profile, tmp_path_factory):
-    path = tmp_path_factory.mktemp("profile") / "zaru.toml"
-    path.write_text(profile.to_toml())
-    return path
 
 
 

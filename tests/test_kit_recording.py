@@ -10,6 +10,7 @@ import json
 
 import numpy as np
 import pytest
+import zaru_kit
 from test_scale_calibration import cut, spin_log
 
 from yawkit.host import logio
@@ -22,25 +23,12 @@ from yawkit.host.logio import Log
 from yawkit.host.sim.simulate import simulate
 from yawkit.host.spec.fixed import FixedFilter
 
+# zaru's firmware for this module's tests (tests/zaru_kit.py)
+profile, firmware_build, profile_toml = (zaru_kit.profile, zaru_kit.firmware_build,
+                                         zaru_kit.profile_toml)
+
 BOOT_ROWS = 13          # the kit's first ticks, while the MPU-6050 starts
 DROPOUT = 1000          # a bus error mid-run
-
-# The firmware's machinery against zaru's frames and cycle budget (conftest.py, zaru_profile).
-@pytest.fixture(scope="module")
-def profile(zaru_profile):
-    return zaru_profile
-
-
-@pytest.fixture(scope="module")
-def firmware_build(zaru_firmware_build):
-    return zaru_firmware_build
-
-
-@pytest.fixture(scope="module")
-def profile_toml(profile, tmp_path_factory):
-    path = tmp_path_factory.mktemp("profile") / "zaru.toml"
-    path.write_text(profile.to_toml())
-    return path
 
 
 

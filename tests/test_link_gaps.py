@@ -15,6 +15,7 @@ import warnings
 
 import numpy as np
 import pytest
+import zaru_kit
 
 from yawkit.codegen import virtual_kit as vk
 from yawkit.codegen.firmware import firmware_context
@@ -24,27 +25,14 @@ from yawkit.host.kit import frames as fr
 from yawkit.host.kit import verify as kv
 from yawkit.host.kit.recorder import Recorder, SeqClock
 
+# zaru's firmware for this module's tests (tests/zaru_kit.py)
+profile, firmware_build, profile_toml = (zaru_kit.profile, zaru_kit.firmware_build,
+                                         zaru_kit.profile_toml)
+
 HZ = 50
 N = 67_100
 START = 1_000                    # the outage begins at this frame
 FRAME = fr.SAMPLE_FRAME_BYTES
-
-# The firmware's fault handling against zaru's cycle budget (conftest.py, zaru_profile).
-@pytest.fixture(scope="module")
-def profile(zaru_profile):
-    return zaru_profile
-
-
-@pytest.fixture(scope="module")
-def firmware_build(zaru_firmware_build):
-    return zaru_firmware_build
-
-
-@pytest.fixture(scope="module")
-def profile_toml(profile, tmp_path_factory):
-    path = tmp_path_factory.mktemp("profile") / "zaru.toml"
-    path.write_text(profile.to_toml())
-    return path
 
 
 

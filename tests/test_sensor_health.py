@@ -19,6 +19,7 @@ import re
 
 import numpy as np
 import pytest
+import zaru_kit
 
 from yawkit.codegen import firmware as fw
 from yawkit.codegen import loop_budget as lb
@@ -26,6 +27,10 @@ from yawkit.codegen import virtual_kit as vk
 from yawkit.host.kit import frames as fr
 from yawkit.host.kit import replay
 from yawkit.host.sim import simulate
+
+# zaru's firmware for this module's tests (tests/zaru_kit.py)
+profile, firmware_build, profile_toml = (zaru_kit.profile, zaru_kit.firmware_build,
+                                         zaru_kit.profile_toml)
 
 HZ = 50
 PERIOD_S = 1.0 / HZ
@@ -37,23 +42,6 @@ MISSING = fr.KIT_SENSOR_MISSING
 I2C_ERROR = fr.KIT_I2C_ERROR
 REG_PWR_MGMT_1, REG_GYRO_CONFIG = 0x6B, 0x1B
 LATE_PART = vk.MpuPhase(0.99)    # the part's first sample of a period 0.99 ms into it (15,840 cycles)
-
-# The firmware's fault handling against zaru's cycle budget (conftest.py, zaru_profile).
-@pytest.fixture(scope="module")
-def profile(zaru_profile):
-    return zaru_profile
-
-
-@pytest.fixture(scope="module")
-def firmware_build(zaru_firmware_build):
-    return zaru_firmware_build
-
-
-@pytest.fixture(scope="module")
-def profile_toml(profile, tmp_path_factory):
-    path = tmp_path_factory.mktemp("profile") / "zaru.toml"
-    path.write_text(profile.to_toml())
-    return path
 
 
 
