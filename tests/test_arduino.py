@@ -23,7 +23,7 @@ from yawkit.codegen.generate import write_filter_sources
 from yawkit.host import __version__, exitcodes
 from yawkit.host.kit import frames as fr
 from yawkit.host.kit import verify as kv
-from yawkit.host.kit.motion import Motion
+from yawkit.host.kit.motion import moving_after
 from yawkit.host.sim.simulate import simulate
 from yawkit.host.spec import manoeuvre as mv
 from yawkit.host.spec.fixed import FixedFilter
@@ -273,15 +273,7 @@ def _define(src: Path, name: str) -> float:
 def _moving(frames, sample_hz: int) -> list[bool]:
     """After each frame, whether the wheels move by the kit's rule (host/kit/motion.py),
     from the frames' counts: the BOOT frame's are not counted."""
-    motion = Motion(sample_hz)
-    out = []
-    for f in frames:
-        if f.kit_flags & fr.KIT_BOOT:
-            motion.boot()
-        else:
-            motion.update(f.d_left, f.d_right)
-        out.append(motion.moving)
-    return out
+    return moving_after(frames, sample_hz)
 
 
 def _yawkit(argv: list[str]) -> tuple[int, str, str]:

@@ -23,7 +23,7 @@ from yawkit.host.cli import verify as cli_verify
 from yawkit.host.kit import frames as fr
 from yawkit.host.kit import link as link_mod
 from yawkit.host.kit import replay, verify
-from yawkit.host.kit.motion import Motion, still_ticks
+from yawkit.host.kit.motion import Motion, moving_after, still_ticks
 
 # zaru's firmware for this module's tests (tests/zaru_kit.py)
 profile, firmware_build, profile_toml = (zaru_kit.profile, zaru_kit.firmware_build,
@@ -131,14 +131,7 @@ def test_a_forced_command_acts_while_driving_and_one_at_rest_acts(guard_run, pro
 def test_the_refusals_follow_the_documented_rule(guard_run, profile):
     """host/kit/motion.py fed the frames says, for every command, what the kit did."""
     r, order, s, ticks = guard_run
-    motion = Motion(profile.kit.sample_hz)
-    moving = []
-    for f in s:
-        if f.kit_flags & fr.KIT_BOOT:
-            motion.boot()
-        else:
-            motion.update(f.d_left, f.d_right)
-        moving.append(motion.moving)
+    moving = moving_after(s, profile.kit.sample_hz)
     # what the kit did with each state command: a refusal reply after frame k, or the
     # command's flag on frame k + 1
     refused = {(order[i].command, order[i - 1].seq) for i, f in enumerate(order)

@@ -21,6 +21,8 @@ check a refusal against the counts the recording holds.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
+from typing import Any
 
 STILL_S = 0.5           # the wheels are still after this long without a move [s]
 MOVE_COUNTS = 2         # a net count this large (either way) is a move [counts]
@@ -79,3 +81,20 @@ class Motion:
 
 
 __all__ = ["MOVE_COUNTS", "Motion", "STILL_S", "still_ticks"]
+
+
+def moving_after(frames: Iterable[Any], sample_hz: int) -> list[bool]:
+    """After each sample frame (anything with kit_flags, d_left, d_right), whether the
+    wheels move by the kit's rule; a BOOT frame restarts it and its counts are not
+    counted (no frame lost in between: for a stream with gaps see verify's use of lost())."""
+    from yawkit.host.kit import frames as fr
+
+    motion = Motion(sample_hz)
+    out = []
+    for f in frames:
+        if f.kit_flags & fr.KIT_BOOT:
+            motion.boot()
+        else:
+            motion.update(f.d_left, f.d_right)
+        out.append(motion.moving)
+    return out
