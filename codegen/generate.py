@@ -37,17 +37,7 @@ def write_filter_sources(profile: Profile, out_dir: str | Path, method: str | No
             raise ValueError(f"variant {variant!r}: {ODO_METHOD} has no float C build (its "
                              "float reference is host/spec/gyro_odometry.py); use fixed")
         return write_odo_firmware_sources(profile, out_dir)
-    context = filter_context(profile, method)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    written = []
-    for name in names:
-        path = out / name
-        text = render(name, context)
-        if not path.exists() or path.read_text() != text:
-            path.write_text(text)
-        written.append(path)
-    return written
+    return _write(Path(out_dir), names, filter_context(profile, method))
 
 
 ODO_METHOD = "gyro-odometry"      # its core is odo_filter.c, behind the yf_* names
